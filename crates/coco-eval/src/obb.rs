@@ -98,8 +98,11 @@ pub fn iou_rotated(a: &Obb, b: &Obb) -> f32 {
     // Boxes whose circumscribed circles are apart by more than detectron2's tolerances can have
     // no intersection point: 0 without the trigonometry (what NMS meets most of the time).
     let margin = f64::from(Prepared::margin_of(a).max(Prepared::margin_of(b)));
-    let reach = 0.5 * (f64::from(a.w).hypot(f64::from(a.h)) + f64::from(b.w).hypot(f64::from(b.h)))
-        + margin;
+    // Circumradii in double: the squares of float sides are exact, the sum and the root round
+    // once each (far inside the margin); non-finite sides give an infinite or NaN reach, which
+    // never rejects.
+    let diag = |o: &Obb| (f64::from(o.w) * f64::from(o.w) + f64::from(o.h) * f64::from(o.h)).sqrt();
+    let reach = 0.5 * (diag(a) + diag(b)) + margin;
     let (dx, dy) = (
         f64::from(a.cx) - f64::from(b.cx),
         f64::from(a.cy) - f64::from(b.cy),
@@ -112,6 +115,7 @@ pub fn iou_rotated(a: &Obb, b: &Obb) -> f32 {
 
 /// `(cos(theta) / 2, sin(theta) / 2)` as detectron2's `get_rotated_vertices` computes them:
 /// `theta = a * 0.01745329251` in double, cos/sin in double, cast to float, halved in float.
+#[inline]
 fn half_trig(angle: f32) -> (f32, f32) {
     let theta = f64::from(angle) * 0.01745329251;
     ((theta.cos() as f32) * 0.5, (theta.sin() as f32) * 0.5)
@@ -270,79 +274,144 @@ fn vertices_with_trig(cx: f32, cy: f32, w: f32, h: f32, (cos2, sin2): (f32, f32)
 /// detectron2's tolerance on the intersection parameters and projections (a double).
 const EPS: f64 = 1e-5;
 
+/// Capacity of the point buffers: detectron2's 24 (16 edge crossings and 8 corners), rounded up
+/// to a power of two so that the branch-free writes below index with a mask.
+const BUF: usize = 32;
+
+/// The largest float whose double value is `<= v`: for a float `x`, `f64::from(x) <= v` exactly
+/// when `x <= largest_f32_at_most(v)` (conversion is exact and monotonic), which lets the
+/// tolerance tests below compare in float without changing a single outcome.
+const fn largest_f32_at_most(v: f64) -> f32 {
+    let mut c = v as f32;
+    while c as f64 > v {
+        c = c.next_down();
+    }
+    while c.next_up() as f64 <= v {
+        c = c.next_up();
+    }
+    c
+}
+
+/// `f64::from(t) > -EPS` exactly when `t > T_LO`.
+const T_LO: f32 = largest_f32_at_most(-EPS);
+/// `f64::from(t) < 1 + EPS` exactly when `t < T_HI` (the smallest float at or above `1 + EPS`).
+const T_HI: f32 = largest_f32_at_most(1.0 + EPS).next_up();
+/// `f64::from(|det|) <= 1e-14` exactly when `|det| <= DET_MIN`.
+const DET_MIN: f32 = largest_f32_at_most(1e-14);
+
 /// detectron2 `get_intersection_points`: edge-edge intersections, then corners of each box
 /// inside the other. Returns the number of points written.
-fn intersection_points(pts1: &[Pt; 4], pts2: &[Pt; 4], out: &mut [Pt; 24]) -> usize {
+///
+/// Every quantity is the same float32 expression as detectron2's, evaluated for all 16 edge
+/// pairs at once in lanes `k = 4 i + j` (so that the products and divisions vectorise), and the
+/// crossings are then written in detectron2's order (`i` outer, `j` inner) from a bit mask.
+#[inline(always)]
+fn intersection_points(pts1: &[Pt; 4], pts2: &[Pt; 4], out: &mut [Pt; BUF]) -> usize {
     let mut vec1 = [Pt::default(); 4];
     let mut vec2 = [Pt::default(); 4];
     for i in 0..4 {
         vec1[i] = pts1[(i + 1) % 4].sub(pts1[i]);
         vec2[i] = pts2[(i + 1) % 4].sub(pts2[i]);
     }
+    // Lane k = 4 i + j: edge i of box 1 (repeated) against edge j of box 2 (tiled).
+    let p1x: [f32; 16] = std::array::from_fn(|k| pts1[k / 4].x);
+    let p1y: [f32; 16] = std::array::from_fn(|k| pts1[k / 4].y);
+    let v1x: [f32; 16] = std::array::from_fn(|k| vec1[k / 4].x);
+    let v1y: [f32; 16] = std::array::from_fn(|k| vec1[k / 4].y);
+    let p2x: [f32; 16] = std::array::from_fn(|k| pts2[k % 4].x);
+    let p2y: [f32; 16] = std::array::from_fn(|k| pts2[k % 4].y);
+    let v2x: [f32; 16] = std::array::from_fn(|k| vec2[k % 4].x);
+    let v2y: [f32; 16] = std::array::from_fn(|k| vec2[k % 4].y);
+    let mut t1 = [0.0f32; 16];
+    let mut keep = [false; 16];
+    for k in 0..16 {
+        // det = cross(vec2[j], vec1[i]); vec12 = pts2[j] - pts1[i];
+        // t1 = cross(vec2[j], vec12) / det; t2 = cross(vec1[i], vec12) / det.
+        let det = v2x[k] * v1y[k] - v1x[k] * v2y[k];
+        let dx = p2x[k] - p1x[k];
+        let dy = p2y[k] - p1y[k];
+        let a = (v2x[k] * dy - dx * v2y[k]) / det;
+        let b = (v1x[k] * dy - dx * v1y[k]) / det;
+        t1[k] = a;
+        // detectron2: `if (fabs(det) <= 1e-14) continue;` then `t1 > -EPS && t1 < 1 + EPS &&
+        // t2 > -EPS && t2 < 1 + EPS` (float t against double bounds), as exact float tests.
+        keep[k] = !(det.abs() <= DET_MIN) & (a > T_LO) & (a < T_HI) & (b > T_LO) & (b < T_HI);
+    }
+    let mut mask = 0u32;
+    for (k, &kp) in keep.iter().enumerate() {
+        mask |= u32::from(kp) << k;
+    }
     let mut num = 0;
-    for i in 0..4 {
-        for j in 0..4 {
-            let det = cross(vec2[j], vec1[i]);
-            if f64::from(det.abs()) <= 1e-14 {
-                continue;
-            }
-            let vec12 = pts2[j].sub(pts1[i]);
-            let t1 = cross(vec2[j], vec12) / det;
-            let t1d = f64::from(t1);
-            // Same test as detectron2's `t1 > -EPS && t1 < 1 + EPS && t2 > ...`; t2 is only
-            // computed when t1 passes (it feeds nothing but the test).
-            if !(t1d > -EPS && t1d < 1.0 + EPS) {
-                continue;
-            }
-            let t2d = f64::from(cross(vec1[i], vec12) / det);
-            if t2d > -EPS && t2d < 1.0 + EPS {
-                out[num] = pts1[i].add(vec1[i].scale(t1));
-                num += 1;
-            }
-        }
+    while mask != 0 {
+        let k = mask.trailing_zeros() as usize;
+        mask &= mask - 1;
+        let i = k / 4;
+        out[num & (BUF - 1)] = pts1[i].add(vec1[i].scale(t1[k]));
+        num += 1;
     }
     num = corners_inside(pts1, pts2, &vec2, out, num);
     corners_inside(pts2, pts1, &vec1, out, num)
 }
 
-/// Corners of `pts` inside the rectangle `rect` (edges `vec`), by detectron2's projection test.
+/// The smallest float whose double value is `>= v` (see [`largest_f32_at_most`]): for a float
+/// `x`, `f64::from(x) < v` exactly when `x < smallest_f32_at_least(v)`.
+#[inline(always)]
+fn smallest_f32_at_least(v: f64) -> f32 {
+    // `as` rounds to nearest, so at most one step is needed either way.
+    let mut c = v as f32;
+    if f64::from(c) < v {
+        c = c.next_up();
+    } else if f64::from(c.next_down()) >= v {
+        c = c.next_down();
+    }
+    c
+}
+
+/// Corners of `pts` inside the rectangle `rect` (edges `vec`), by detectron2's projection test
+/// `AP.AB > -EPS && AP.AD > -EPS && AP.AB < AB.AB + EPS && AP.AD < AD.AD + EPS` (float dot
+/// products, double comparisons; here as the equivalent float comparisons).
+#[inline(always)]
 fn corners_inside(
     pts: &[Pt; 4],
     rect: &[Pt; 4],
     vec: &[Pt; 4],
-    out: &mut [Pt; 24],
+    out: &mut [Pt; BUF],
     mut num: usize,
 ) -> usize {
     let ab = vec[0];
     let da = vec[3];
-    let ab_ab = f64::from(dot(ab, ab));
-    let ad_ad = f64::from(dot(da, da));
-    for &p in pts {
+    let ab_hi = smallest_f32_at_least(f64::from(dot(ab, ab)) + EPS);
+    let ad_hi = smallest_f32_at_least(f64::from(dot(da, da)) + EPS);
+    let mut keep = [false; 4];
+    for (k, p) in pts.iter().enumerate() {
         let ap = p.sub(rect[0]);
-        let ap_ab = f64::from(dot(ap, ab));
-        let ap_ad = f64::from(-dot(ap, da));
-        if ap_ab > -EPS && ap_ad > -EPS && ap_ab < ab_ab + EPS && ap_ad < ad_ad + EPS {
-            out[num] = p;
-            num += 1;
-        }
+        let ap_ab = dot(ap, ab);
+        let ap_ad = -dot(ap, da);
+        keep[k] = (ap_ab > T_LO) & (ap_ad > T_LO) & (ap_ab < ab_hi) & (ap_ad < ad_hi);
+    }
+    for (k, &kp) in keep.iter().enumerate() {
+        out[num & (BUF - 1)] = pts[k];
+        num += usize::from(kp);
     }
     num
 }
 
 /// detectron2 `rotated_boxes_intersection`: fewer than 3 points is 0, else hull area.
+#[inline(always)]
 fn intersection_area(pts1: &[Pt; 4], pts2: &[Pt; 4]) -> f32 {
-    let mut points = [Pt::default(); 24];
+    let mut points = [Pt::default(); BUF];
     let num = intersection_points(pts1, pts2, &mut points);
     if num <= 2 {
         return 0.0;
     }
-    let mut ordered = [Pt::default(); 24];
+    let mut ordered = [Pt::default(); BUF];
     let m = convex_hull_graham(&points, num, &mut ordered);
     polygon_area(&ordered, m)
 }
 
 /// The Graham-scan comparator of detectron2's CPU path: by angle (cross product), near-collinear
 /// (`|cross| < 1e-6`) by distance to the start point.
+#[inline(always)]
 fn hull_less(a: &Pt, b: &Pt) -> bool {
     let temp = cross(*a, *b);
     if f64::from(temp.abs()) < 1e-6 {
@@ -353,7 +422,8 @@ fn hull_less(a: &Pt, b: &Pt) -> bool {
 }
 
 /// detectron2 `convex_hull_graham` with `shift_to_zero = true` (points relative to the start).
-fn convex_hull_graham(p: &[Pt; 24], num_in: usize, q: &mut [Pt; 24]) -> usize {
+#[inline(always)]
+fn convex_hull_graham(p: &[Pt; BUF], num_in: usize, q: &mut [Pt; BUF]) -> usize {
     // Step 1: the lowest point (minimum y, then minimum x).
     let mut t = 0;
     for i in 1..num_in {
@@ -367,9 +437,10 @@ fn convex_hull_graham(p: &[Pt; 24], num_in: usize, q: &mut [Pt; 24]) -> usize {
         q[i] = p[i].sub(start);
     }
     q.swap(0, t);
-    // Step 3: sort points 1..num_in by angle with libstdc++'s std::sort element order.
+    // Step 3: sort points 1..num_in by angle in libstdc++'s std::sort element order: by rank
+    // where that is provably the same sequence, else the replica of std::sort.
     cxx_sort(&mut q[..num_in], 1, hull_less);
-    let mut dist = [0.0f32; 24];
+    let mut dist = [0.0f32; BUF];
     for i in 0..num_in {
         dist[i] = dot(q[i], q[i]);
     }
@@ -404,7 +475,8 @@ fn convex_hull_graham(p: &[Pt; 24], num_in: usize, q: &mut [Pt; 24]) -> usize {
 }
 
 /// detectron2 `polygon_area`: fan triangulation from the first point, absolute values, float.
-fn polygon_area(q: &[Pt; 24], m: usize) -> f32 {
+#[inline(always)]
+fn polygon_area(q: &[Pt; BUF], m: usize) -> f32 {
     if m <= 2 {
         return 0.0;
     }
@@ -814,6 +886,25 @@ mod tests {
         ] {
             let full = iou_rotated_with_trig(&a, &b, half_trig(a.angle), half_trig(b.angle));
             assert_eq!(iou_rotated(&a, &b).to_bits(), full.to_bits());
+        }
+    }
+
+    #[test]
+    fn float_thresholds_match_the_double_tests() {
+        // Each float constant must split the floats exactly where detectron2's double test does.
+        for (v, c) in [(-EPS, T_LO), (1e-14, DET_MIN)] {
+            assert!(f64::from(c) <= v && f64::from(c.next_up()) > v, "{v} {c}");
+        }
+        let v = 1.0 + EPS;
+        assert!(f64::from(T_HI) >= v && f64::from(T_HI.next_down()) < v);
+        let mut seed = 99u64;
+        for _ in 0..10_000 {
+            seed = seed
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            let v = f64::from_bits(seed >> 2) * 1e-300 + (seed % 1000) as f64 * 0.37;
+            let c = smallest_f32_at_least(v);
+            assert!(f64::from(c) >= v && f64::from(c.next_down()) < v, "{v} {c}");
         }
     }
 
