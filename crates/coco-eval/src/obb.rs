@@ -278,16 +278,32 @@ const EPS: f64 = 1e-5;
 /// to a power of two so that the branch-free writes below index with a mask.
 const BUF: usize = 32;
 
+/// The next float above finite `x` (`f32::next_up`, which is newer than the workspace's MSRV).
+const fn next_up(x: f32) -> f32 {
+    if x == 0.0 {
+        f32::from_bits(1)
+    } else if x > 0.0 {
+        f32::from_bits(x.to_bits() + 1)
+    } else {
+        f32::from_bits(x.to_bits() - 1)
+    }
+}
+
+/// The next float below finite `x`.
+const fn next_down(x: f32) -> f32 {
+    -next_up(-x)
+}
+
 /// The largest float whose double value is `<= v`: for a float `x`, `f64::from(x) <= v` exactly
 /// when `x <= largest_f32_at_most(v)` (conversion is exact and monotonic), which lets the
 /// tolerance tests below compare in float without changing a single outcome.
 const fn largest_f32_at_most(v: f64) -> f32 {
     let mut c = v as f32;
     while c as f64 > v {
-        c = c.next_down();
+        c = next_down(c);
     }
-    while c.next_up() as f64 <= v {
-        c = c.next_up();
+    while next_up(c) as f64 <= v {
+        c = next_up(c);
     }
     c
 }
@@ -295,7 +311,7 @@ const fn largest_f32_at_most(v: f64) -> f32 {
 /// `f64::from(t) > -EPS` exactly when `t > T_LO`.
 const T_LO: f32 = largest_f32_at_most(-EPS);
 /// `f64::from(t) < 1 + EPS` exactly when `t < T_HI` (the smallest float at or above `1 + EPS`).
-const T_HI: f32 = largest_f32_at_most(1.0 + EPS).next_up();
+const T_HI: f32 = next_up(largest_f32_at_most(1.0 + EPS));
 /// `f64::from(|det|) <= 1e-14` exactly when `|det| <= DET_MIN`.
 const DET_MIN: f32 = largest_f32_at_most(1e-14);
 
@@ -334,8 +350,9 @@ fn intersection_points(pts1: &[Pt; 4], pts2: &[Pt; 4], out: &mut [Pt; BUF]) -> u
         let b = (v1x[k] * dy - dx * v1y[k]) / det;
         t1[k] = a;
         // detectron2: `if (fabs(det) <= 1e-14) continue;` then `t1 > -EPS && t1 < 1 + EPS &&
-        // t2 > -EPS && t2 < 1 + EPS` (float t against double bounds), as exact float tests.
-        keep[k] = !(det.abs() <= DET_MIN) & (a > T_LO) & (a < T_HI) & (b > T_LO) & (b < T_HI);
+        // t2 > -EPS && t2 < 1 + EPS` (float t against double bounds), as exact float tests. (A
+        // NaN det, which detectron2 does not skip, gives NaN t that fail the t tests.)
+        keep[k] = (det.abs() > DET_MIN) & (a > T_LO) & (a < T_HI) & (b > T_LO) & (b < T_HI);
     }
     let mut mask = 0u32;
     for (k, &kp) in keep.iter().enumerate() {
@@ -360,9 +377,9 @@ fn smallest_f32_at_least(v: f64) -> f32 {
     // `as` rounds to nearest, so at most one step is needed either way.
     let mut c = v as f32;
     if f64::from(c) < v {
-        c = c.next_up();
-    } else if f64::from(c.next_down()) >= v {
-        c = c.next_down();
+        c = next_up(c);
+    } else if f64::from(next_down(c)) >= v {
+        c = next_down(c);
     }
     c
 }
@@ -893,10 +910,10 @@ mod tests {
     fn float_thresholds_match_the_double_tests() {
         // Each float constant must split the floats exactly where detectron2's double test does.
         for (v, c) in [(-EPS, T_LO), (1e-14, DET_MIN)] {
-            assert!(f64::from(c) <= v && f64::from(c.next_up()) > v, "{v} {c}");
+            assert!(f64::from(c) <= v && f64::from(next_up(c)) > v, "{v} {c}");
         }
         let v = 1.0 + EPS;
-        assert!(f64::from(T_HI) >= v && f64::from(T_HI.next_down()) < v);
+        assert!(f64::from(T_HI) >= v && f64::from(next_down(T_HI)) < v);
         let mut seed = 99u64;
         for _ in 0..10_000 {
             seed = seed
@@ -904,7 +921,7 @@ mod tests {
                 .wrapping_add(1442695040888963407);
             let v = f64::from_bits(seed >> 2) * 1e-300 + (seed % 1000) as f64 * 0.37;
             let c = smallest_f32_at_least(v);
-            assert!(f64::from(c) >= v && f64::from(c.next_down()) < v, "{v} {c}");
+            assert!(f64::from(c) >= v && f64::from(next_down(c)) < v, "{v} {c}");
         }
     }
 
