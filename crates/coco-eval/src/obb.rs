@@ -95,8 +95,20 @@ impl Obb {
 /// Rotated IoU of two oriented boxes, exactly as detectron2's `single_box_iou_rotated` computes
 /// it in float32 on the CPU. Boxes with area `w * h < 1e-14` give 0.
 pub fn iou_rotated(a: &Obb, b: &Obb) -> f32 {
-    // Boxes whose circumscribed circles are apart by more than detectron2's tolerances can have
-    // no intersection point: 0 without the trigonometry (what NMS meets most of the time).
+    // A quick look first: centres closer (in x and y) than half the sum of all sides, which
+    // bounds the sum of the circumradii, go straight to the polygon path. It only decides
+    // whether to examine the pair further, so its float rounding cannot change any result.
+    let near = 0.5 * (a.w.abs() + a.h.abs() + b.w.abs() + b.h.abs());
+    if !((a.cx - b.cx).abs() <= near && (a.cy - b.cy).abs() <= near) && surely_apart(a, b) {
+        return 0.0;
+    }
+    iou_rotated_with_trig(a, b, half_trig(a.angle), half_trig(b.angle))
+}
+
+/// Whether the circumscribed circles of two boxes are apart by more than detectron2's
+/// tolerances, so that it can find no intersection point: their IoU is 0 (what NMS meets most
+/// of the time), without the trigonometry.
+fn surely_apart(a: &Obb, b: &Obb) -> bool {
     let margin = f64::from(Prepared::margin_of(a).max(Prepared::margin_of(b)));
     // Circumradii in double: the squares of float sides are exact, the sum and the root round
     // once each (far inside the margin); non-finite sides give an infinite or NaN reach, which
@@ -107,10 +119,7 @@ pub fn iou_rotated(a: &Obb, b: &Obb) -> f32 {
         f64::from(a.cx) - f64::from(b.cx),
         f64::from(a.cy) - f64::from(b.cy),
     );
-    if dx * dx + dy * dy > reach * reach {
-        return 0.0;
-    }
-    iou_rotated_with_trig(a, b, half_trig(a.angle), half_trig(b.angle))
+    dx * dx + dy * dy > reach * reach
 }
 
 /// `(cos(theta) / 2, sin(theta) / 2)` as detectron2's `get_rotated_vertices` computes them:
@@ -122,7 +131,29 @@ fn half_trig(angle: f32) -> (f32, f32) {
 }
 
 /// [`iou_rotated`] with each box's [`half_trig`] already computed (the matrix caches them).
+///
+/// On x86-64 CPUs with AVX2 the same code is compiled a second time with AVX2 enabled (its VEX
+/// forms need fewer instructions) and chosen at run time. Floating-point results cannot differ:
+/// each operation is the same IEEE operation, and Rust never contracts into FMA.
 fn iou_rotated_with_trig(a: &Obb, b: &Obb, trig_a: (f32, f32), trig_b: (f32, f32)) -> f32 {
+    #[cfg(target_arch = "x86_64")]
+    if std::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU supports AVX2, checked just above.
+        return unsafe { iou_rotated_avx2(a, b, trig_a, trig_b) };
+    }
+    iou_rotated_core(a, b, trig_a, trig_b)
+}
+
+/// [`iou_rotated_core`] compiled with AVX2 (no FMA).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn iou_rotated_avx2(a: &Obb, b: &Obb, trig_a: (f32, f32), trig_b: (f32, f32)) -> f32 {
+    iou_rotated_core(a, b, trig_a, trig_b)
+}
+
+/// The body of [`iou_rotated_with_trig`], detectron2's `single_box_iou_rotated` after its trig.
+#[inline(always)]
+fn iou_rotated_core(a: &Obb, b: &Obb, trig_a: (f32, f32), trig_b: (f32, f32)) -> f32 {
     // Shift both centres by their mean for precision: the sum is float, the halving and the
     // subtraction are double (`auto center_shift_x = (box1_raw[0] + box2_raw[0]) / 2.0;`).
     let shift_x = f64::from(a.cx + b.cx) / 2.0;
@@ -217,18 +248,21 @@ struct Pt {
 }
 
 impl Pt {
+    #[inline(always)]
     fn sub(self, o: Pt) -> Pt {
         Pt {
             x: self.x - o.x,
             y: self.y - o.y,
         }
     }
+    #[inline(always)]
     fn add(self, o: Pt) -> Pt {
         Pt {
             x: self.x + o.x,
             y: self.y + o.y,
         }
     }
+    #[inline(always)]
     fn scale(self, k: f32) -> Pt {
         Pt {
             x: self.x * k,
@@ -237,10 +271,12 @@ impl Pt {
     }
 }
 
+#[inline(always)]
 fn dot(a: Pt, b: Pt) -> f32 {
     a.x * b.x + a.y * b.y
 }
 
+#[inline(always)]
 fn cross(a: Pt, b: Pt) -> f32 {
     a.x * b.y - b.x * a.y
 }
@@ -251,6 +287,7 @@ fn rotated_vertices(cx: f32, cy: f32, w: f32, h: f32, angle: f32) -> [Pt; 4] {
     vertices_with_trig(cx, cy, w, h, half_trig(angle))
 }
 
+#[inline(always)]
 fn vertices_with_trig(cx: f32, cy: f32, w: f32, h: f32, (cos2, sin2): (f32, f32)) -> [Pt; 4] {
     let p0 = Pt {
         x: cx + sin2 * h + cos2 * w,
@@ -431,10 +468,37 @@ fn intersection_area(pts1: &[Pt; 4], pts2: &[Pt; 4]) -> f32 {
 #[inline(always)]
 fn hull_less(a: &Pt, b: &Pt) -> bool {
     let temp = cross(*a, *b);
-    if f64::from(temp.abs()) < 1e-6 {
+    // `f64::from(temp.abs()) < 1e-6`, as the equivalent float test.
+    if temp.abs() < COLLINEAR {
         dot(*a, *a) < dot(*b, *b)
     } else {
         temp > 0.0
+    }
+}
+
+/// `f64::from(x) < 1e-6` exactly when `x < COLLINEAR`.
+const COLLINEAR: f32 = next_up(largest_f32_at_most(1e-6));
+
+/// libstdc++'s `__insertion_sort` on `q[1..last]` with [`hull_less`]: an element before the
+/// first moves everything up by one, any other is `__unguarded_linear_insert`ed (whose scan
+/// stops at the first element at the latest, since that test has just failed).
+#[inline(always)]
+fn hull_insertion_sort(q: &mut [Pt; BUF], last: usize) {
+    for i in 2..last {
+        let val = q[i];
+        let mut j = i;
+        if hull_less(&val, &q[1]) {
+            while j > 1 {
+                q[j] = q[j - 1];
+                j -= 1;
+            }
+        } else {
+            while j > 1 && hull_less(&val, &q[j - 1]) {
+                q[j] = q[j - 1];
+                j -= 1;
+            }
+        }
+        q[j] = val;
     }
 }
 
@@ -443,12 +507,13 @@ fn hull_less(a: &Pt, b: &Pt) -> bool {
 fn convex_hull_graham(p: &[Pt; BUF], num_in: usize, q: &mut [Pt; BUF]) -> usize {
     // Step 1: the lowest point (minimum y, then minimum x).
     let mut t = 0;
-    for i in 1..num_in {
-        if p[i].y < p[t].y || (p[i].y == p[t].y && p[i].x < p[t].x) {
+    let mut start = p[0];
+    for (i, &pi) in p.iter().enumerate().take(num_in).skip(1) {
+        if pi.y < start.y || (pi.y == start.y && pi.x < start.x) {
             t = i;
+            start = pi;
         }
     }
-    let start = p[t];
     // Step 2: relative coordinates, start point swapped to position 0.
     for i in 0..num_in {
         q[i] = p[i].sub(start);
@@ -456,7 +521,12 @@ fn convex_hull_graham(p: &[Pt; BUF], num_in: usize, q: &mut [Pt; BUF]) -> usize 
     q.swap(0, t);
     // Step 3: sort points 1..num_in by angle in libstdc++'s std::sort element order: by rank
     // where that is provably the same sequence, else the replica of std::sort.
-    cxx_sort(&mut q[..num_in], 1, hull_less);
+    // Up to 16 + 1 points std::sort is its plain insertion sort (always, in practice).
+    if num_in - 1 <= CXX_SORT_THRESHOLD {
+        hull_insertion_sort(q, num_in);
+    } else {
+        cxx_sort(&mut q[..num_in], 1, hull_less);
+    }
     let mut dist = [0.0f32; BUF];
     for i in 0..num_in {
         dist[i] = dot(q[i], q[i]);
@@ -907,9 +977,54 @@ mod tests {
     }
 
     #[test]
+    fn portable_build_matches_the_dispatched_one() {
+        // The AVX2 build (chosen on this CPU when it has AVX2) and the baseline build of the
+        // same code must agree bit for bit; the fixtures pin the dispatched one to detectron2.
+        let mut seed = 7u64;
+        let mut next = || {
+            seed = seed
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (seed >> 40) as f32 / (1u64 << 24) as f32
+        };
+        for i in 0..20_000 {
+            let a = obb(
+                next() * 40.0,
+                next() * 40.0,
+                1.0 + next() * 30.0,
+                1.0 + next() * 30.0,
+                next() * 720.0 - 360.0,
+            );
+            let mut b = obb(
+                a.cx + next() * 20.0 - 10.0,
+                a.cy + next() * 20.0 - 10.0,
+                1.0 + next() * 30.0,
+                1.0 + next() * 30.0,
+                next() * 720.0 - 360.0,
+            );
+            if i % 4 == 0 {
+                // Shared edges and corners (collinear and duplicate points).
+                b = obb(
+                    a.cx + a.w,
+                    a.cy,
+                    a.w,
+                    a.h * (1.0 + (i % 3) as f32),
+                    a.angle + 90.0 * (i % 5) as f32,
+                );
+            }
+            let (ta, tb) = (half_trig(a.angle), half_trig(b.angle));
+            assert_eq!(
+                iou_rotated_core(&a, &b, ta, tb).to_bits(),
+                iou_rotated_with_trig(&a, &b, ta, tb).to_bits(),
+                "{a:?} {b:?}"
+            );
+        }
+    }
+
+    #[test]
     fn float_thresholds_match_the_double_tests() {
         // Each float constant must split the floats exactly where detectron2's double test does.
-        for (v, c) in [(-EPS, T_LO), (1e-14, DET_MIN)] {
+        for (v, c) in [(-EPS, T_LO), (1e-14, DET_MIN), (1e-6, next_down(COLLINEAR))] {
             assert!(f64::from(c) <= v && f64::from(next_up(c)) > v, "{v} {c}");
         }
         let v = 1.0 + EPS;
