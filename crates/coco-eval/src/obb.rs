@@ -407,23 +407,9 @@ fn intersection_points(pts1: &[Pt; 4], pts2: &[Pt; 4], out: &mut [Pt; BUF]) -> u
     corners_inside(pts2, pts1, &vec1, out, num)
 }
 
-/// The smallest float whose double value is `>= v` (see [`largest_f32_at_most`]): for a float
-/// `x`, `f64::from(x) < v` exactly when `x < smallest_f32_at_least(v)`.
-#[inline(always)]
-fn smallest_f32_at_least(v: f64) -> f32 {
-    // `as` rounds to nearest, so at most one step is needed either way.
-    let mut c = v as f32;
-    if f64::from(c) < v {
-        c = next_up(c);
-    } else if f64::from(next_down(c)) >= v {
-        c = next_down(c);
-    }
-    c
-}
-
 /// Corners of `pts` inside the rectangle `rect` (edges `vec`), by detectron2's projection test
 /// `AP.AB > -EPS && AP.AD > -EPS && AP.AB < AB.AB + EPS && AP.AD < AD.AD + EPS` (float dot
-/// products, double comparisons; here as the equivalent float comparisons).
+/// products, double comparisons; the lower bounds as the equivalent float comparisons).
 #[inline(always)]
 fn corners_inside(
     pts: &[Pt; 4],
@@ -434,14 +420,17 @@ fn corners_inside(
 ) -> usize {
     let ab = vec[0];
     let da = vec[3];
-    let ab_hi = smallest_f32_at_least(f64::from(dot(ab, ab)) + EPS);
-    let ad_hi = smallest_f32_at_least(f64::from(dot(da, da)) + EPS);
+    let ab_hi = f64::from(dot(ab, ab)) + EPS;
+    let ad_hi = f64::from(dot(da, da)) + EPS;
     let mut keep = [false; 4];
     for (k, p) in pts.iter().enumerate() {
         let ap = p.sub(rect[0]);
         let ap_ab = dot(ap, ab);
         let ap_ad = -dot(ap, da);
-        keep[k] = (ap_ab > T_LO) & (ap_ad > T_LO) & (ap_ab < ab_hi) & (ap_ad < ad_hi);
+        keep[k] = (ap_ab > T_LO)
+            & (ap_ad > T_LO)
+            & (f64::from(ap_ab) < ab_hi)
+            & (f64::from(ap_ad) < ad_hi);
     }
     for (k, &kp) in keep.iter().enumerate() {
         out[num & (BUF - 1)] = pts[k];
@@ -508,7 +497,8 @@ fn convex_hull_graham(p: &[Pt; BUF], num_in: usize, q: &mut [Pt; BUF]) -> usize 
     // Step 1: the lowest point (minimum y, then minimum x).
     let mut t = 0;
     let mut start = p[0];
-    for (i, &pi) in p.iter().enumerate().take(num_in).skip(1) {
+    for i in 1..num_in {
+        let pi = p[i & (BUF - 1)];
         if pi.y < start.y || (pi.y == start.y && pi.x < start.x) {
             t = i;
             start = pi;
@@ -519,22 +509,19 @@ fn convex_hull_graham(p: &[Pt; BUF], num_in: usize, q: &mut [Pt; BUF]) -> usize 
         q[i] = p[i].sub(start);
     }
     q.swap(0, t);
-    // Step 3: sort points 1..num_in by angle in libstdc++'s std::sort element order: by rank
-    // where that is provably the same sequence, else the replica of std::sort.
-    // Up to 16 + 1 points std::sort is its plain insertion sort (always, in practice).
+    // Step 3: sort points 1..num_in by angle in libstdc++'s std::sort element order. Up to
+    // 16 + 1 points std::sort is its plain insertion sort (always, in practice).
     if num_in - 1 <= CXX_SORT_THRESHOLD {
         hull_insertion_sort(q, num_in);
     } else {
         cxx_sort(&mut q[..num_in], 1, hull_less);
     }
-    let mut dist = [0.0f32; BUF];
-    for i in 0..num_in {
-        dist[i] = dot(q[i], q[i]);
-    }
-    // Step 4: the first point not on top of the start.
+    // Step 4: the first point not on top of the start (detectron2 keeps `dist[i] = dot(q[i],
+    // q[i])` for all points; only these are read).
     let mut k = 1;
     while k < num_in {
-        if f64::from(dist[k]) > 1e-8 {
+        let qk = q[k & (BUF - 1)];
+        if f64::from(dot(qk, qk)) > 1e-8 {
             break;
         }
         k += 1;
@@ -1029,15 +1016,6 @@ mod tests {
         }
         let v = 1.0 + EPS;
         assert!(f64::from(T_HI) >= v && f64::from(next_down(T_HI)) < v);
-        let mut seed = 99u64;
-        for _ in 0..10_000 {
-            seed = seed
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            let v = f64::from_bits(seed >> 2) * 1e-300 + (seed % 1000) as f64 * 0.37;
-            let c = smallest_f32_at_least(v);
-            assert!(f64::from(c) >= v && f64::from(next_down(c)) < v, "{v} {c}");
-        }
     }
 
     #[test]
