@@ -433,8 +433,10 @@ fn corners_inside(
             & (f64::from(ap_ad) < ad_hi);
     }
     for (k, &kp) in keep.iter().enumerate() {
-        out[num & (BUF - 1)] = pts[k];
-        num += usize::from(kp);
+        if kp {
+            out[num & (BUF - 1)] = pts[k];
+            num += 1;
+        }
     }
     num
 }
