@@ -1,9 +1,11 @@
 //! Criterion benches for rpn-obb's hot paths: rotated IoU through the shared
-//! `coco_eval::obb::iou_rotated`, rotated NMS (fast grid path and the naive all-pairs path it
-//! replaces) and ROIAlignRotated (custom op and the Candle-op fallback). Numbers and commands:
-//! docs/BENCHMARKS.md.
+//! `coco_eval::obb::iou_rotated` (side by side with the pre-speed-up copy in `iou_before.rs`),
+//! rotated NMS (fast grid path and the naive all-pairs path it replaces) and ROIAlignRotated
+//! (custom op and the Candle-op fallback). Numbers and commands: docs/BENCHMARKS.md.
 
 use std::hint::black_box;
+
+mod iou_before;
 
 use candle_core::{Device, Tensor, Var};
 use coco_eval::obb::iou_rotated;
@@ -59,11 +61,26 @@ fn bench_iou(c: &mut Criterion) {
         .collect();
     let mut g = c.benchmark_group("rotated_iou");
     g.throughput(Throughput::Elements(pairs.len() as u64));
+    // The speed-up changed no result: check on these pairs before timing both.
+    for (x, y) in &pairs {
+        assert_eq!(
+            iou_rotated(x, y).to_bits(),
+            iou_before::iou_rotated_before(x, y).to_bits()
+        );
+    }
     g.bench_function("overlapping_pairs/n1000", |b| {
         b.iter(|| {
             pairs
                 .iter()
                 .map(|(x, y)| iou_rotated(black_box(x), black_box(y)))
+                .sum::<f32>()
+        })
+    });
+    g.bench_function("overlapping_pairs/n1000/before", |b| {
+        b.iter(|| {
+            pairs
+                .iter()
+                .map(|(x, y)| iou_before::iou_rotated_before(black_box(x), black_box(y)))
                 .sum::<f32>()
         })
     });
