@@ -124,10 +124,114 @@ fn surely_apart(a: &Obb, b: &Obb) -> bool {
 
 /// `(cos(theta) / 2, sin(theta) / 2)` as detectron2's `get_rotated_vertices` computes them:
 /// `theta = a * 0.01745329251` in double, cos/sin in double, cast to float, halved in float.
-#[inline]
+#[inline(always)]
 fn half_trig(angle: f32) -> (f32, f32) {
     let theta = f64::from(angle) * 0.01745329251;
-    ((theta.cos() as f32) * 0.5, (theta.sin() as f32) * 0.5)
+    let (cos, sin) = cos_sin_as_f32(theta);
+    (cos * 0.5, sin * 0.5)
+}
+
+/// `(theta.cos() as f32, theta.sin() as f32)`, bit for bit, mostly without calling libm (whose
+/// two calls were a third of the pair's time).
+///
+/// Only the float roundings of the double values matter. [`cos_sin_near`] is within
+/// [`TRIG_ERR`] of the true values, and so is libm (within an ulp). When every double within
+/// `2 * TRIG_ERR` of the estimate rounds to the same float, libm's double, which lies in that
+/// interval, rounds to it as well, and the estimate's rounding is returned. Otherwise (rarely:
+/// values within about 1e-14 of a float rounding boundary, or so small that 1e-14 is a float ulp,
+/// as for angles on multiples of 90 degrees), and for `|theta| > 64`, libm is asked.
+#[inline(always)]
+fn cos_sin_as_f32(theta: f64) -> (f32, f32) {
+    if theta == 0.0 {
+        // cos(±0) = 1, sin(±0) = ±0.
+        return (1.0, theta as f32);
+    }
+    if theta.abs() <= 64.0 {
+        let (c, s) = cos_sin_near(theta);
+        const D: f64 = 2.0 * TRIG_ERR;
+        let c32 = c as f32;
+        let s32 = s as f32;
+        if ((c - D) as f32 == (c + D) as f32) & ((s - D) as f32 == (s + D) as f32) {
+            return (c32, s32);
+        }
+    }
+    (theta.cos() as f32, theta.sin() as f32)
+}
+
+/// Bound on the absolute error of [`cos_sin_near`] (and of libm), with a wide margin: the table
+/// entries, the reduction and the short series each contribute a few 1e-16 (the test
+/// `fast_trig_matches_libm` measures the distance to libm over millions of angles).
+const TRIG_ERR: f64 = 2e-15;
+
+/// Table steps per turn for [`cos_sin_near`].
+const TRIG_STEPS: usize = 128;
+
+/// `(cos, sin)` of `i * 2 pi / TRIG_STEPS`, computed at compile time from Taylor series on the
+/// first octant and the symmetries (each within about 2e-16).
+static TRIG_TABLE: [(f64, f64); TRIG_STEPS] = trig_table();
+
+const fn trig_table() -> [(f64, f64); TRIG_STEPS] {
+    // sin and cos of x in [0, pi/4] by Taylor series to x^25 (terms far below 1e-17).
+    const fn series(x: f64) -> (f64, f64) {
+        let z = x * x;
+        let (mut s, mut c) = (0.0, 0.0);
+        let mut k = 13;
+        while k > 0 {
+            // s = x (1 - z/(2*3) (1 - z/(4*5) ...)), c = 1 - z/(1*2) (1 - z/(3*4) ...)
+            let ks = (2 * k) as f64 * (2 * k + 1) as f64;
+            let kc = (2 * k - 1) as f64 * (2 * k) as f64;
+            s = 1.0 - z / ks * s;
+            c = 1.0 - z / kc * c;
+            k -= 1;
+        }
+        (c, x * s)
+    }
+    let mut t = [(0.0, 0.0); TRIG_STEPS];
+    let eighth = TRIG_STEPS / 8;
+    let mut i = 0;
+    while i < TRIG_STEPS {
+        // i = 8ths of a turn (octant) plus j steps into it.
+        let octant = i / eighth;
+        let j = i % eighth;
+        let step = std::f64::consts::PI / (TRIG_STEPS / 2) as f64;
+        // In odd octants measure from the octant's end so the series argument stays <= pi/4.
+        let (c, s) = if octant % 2 == 0 {
+            series(j as f64 * step)
+        } else {
+            let (c, s) = series((eighth - j) as f64 * step);
+            (s, c)
+        };
+        // Rotate by octant / 2 quarter turns.
+        t[i] = match (octant / 2) % 4 {
+            0 => (c, s),
+            1 => (-s, c),
+            2 => (-c, -s),
+            _ => (s, -c),
+        };
+        i += 1;
+    }
+    t
+}
+
+/// cos and sin of `|theta| <= 64` within [`TRIG_ERR`]: `theta = k h + d` with the step
+/// `h = 2 pi / TRIG_STEPS` (split in two so `k h` loses nothing), `|d| <= h / 2 < 0.025`, the
+/// table's `(cos, sin)(k h)` and short series for `d` (remainders below 1e-16), combined by the
+/// angle-sum formulas.
+#[inline(always)]
+fn cos_sin_near(theta: f64) -> (f64, f64) {
+    const TOINT: f64 = 1.5 / f64::EPSILON;
+    const INV_H: f64 = TRIG_STEPS as f64 / (2.0 * std::f64::consts::PI);
+    // h = H1 + H2, H1 with its low 24 bits clear (so k * H1 is exact for |k| < 2^24).
+    const H: f64 = 2.0 * std::f64::consts::PI / TRIG_STEPS as f64;
+    const H1: f64 = f64::from_bits(H.to_bits() & !0xff_ffff);
+    const H2: f64 = 2.449_293_598_294_706_4e-16 / TRIG_STEPS as f64 + (H - H1);
+    let kf = (theta * INV_H + TOINT) - TOINT;
+    let d = (theta - kf * H1) - kf * H2;
+    let (ck, sk) = TRIG_TABLE[(kf as i64 as usize) & (TRIG_STEPS - 1)];
+    let z = d * d;
+    let sin_d = d - d * z * (1.0 / 6.0 - z * (1.0 / 120.0 - z * (1.0 / 5040.0)));
+    let cos_d = 1.0 - z * (0.5 - z * (1.0 / 24.0 - z * (1.0 / 720.0 - z * (1.0 / 40320.0))));
+    (ck * cos_d - sk * sin_d, sk * cos_d + ck * sin_d)
 }
 
 /// [`iou_rotated`] with each box's [`half_trig`] already computed (the matrix caches them).
@@ -1008,6 +1112,45 @@ mod tests {
                 "{a:?} {b:?}"
             );
         }
+    }
+
+    #[test]
+    fn fast_trig_matches_libm() {
+        // The estimate must stay well inside TRIG_ERR of libm (the margin the rounding check
+        // relies on), and the float results must be libm's exactly.
+        let mut worst = 0.0f64;
+        let mut check = |angle: f32| {
+            let theta = f64::from(angle) * 0.01745329251;
+            if theta.abs() <= 64.0 {
+                let (c, s) = cos_sin_near(theta);
+                worst = worst
+                    .max((c - theta.cos()).abs())
+                    .max((s - theta.sin()).abs());
+            }
+            let (c32, s32) = cos_sin_as_f32(theta);
+            assert_eq!(c32.to_bits(), (theta.cos() as f32).to_bits(), "cos {angle}");
+            assert_eq!(s32.to_bits(), (theta.sin() as f32).to_bits(), "sin {angle}");
+        };
+        let mut seed = 3u64;
+        for _ in 0..1_000_000 {
+            seed = seed
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            check(((seed >> 40) as f32 / (1u64 << 24) as f32 - 0.5) * 7200.0);
+        }
+        for i in -72_000..=72_000 {
+            check(i as f32 * 0.01);
+        }
+        for a in [
+            0.0, -0.0, 90.0, -90.0, 180.0, 270.0, 1e-30, -1e-30, 3666.0, 1e6, -1e30,
+        ] {
+            check(a);
+        }
+        for a in [f32::NAN, f32::INFINITY, f32::NEG_INFINITY] {
+            let theta = f64::from(a) * 0.01745329251;
+            assert!(cos_sin_as_f32(theta).0.is_nan() && cos_sin_as_f32(theta).1.is_nan());
+        }
+        assert!(worst <= TRIG_ERR / 4.0, "max |estimate - libm| = {worst:e}");
     }
 
     #[test]
