@@ -164,7 +164,7 @@ fn cos_sin_as_f32(theta: f64) -> (f32, f32) {
 const TRIG_ERR: f64 = 2e-15;
 
 /// Table steps per turn for [`cos_sin_near`].
-const TRIG_STEPS: usize = 128;
+const TRIG_STEPS: usize = 256;
 
 /// `(cos, sin)` of `i * 2 pi / TRIG_STEPS`, computed at compile time from Taylor series on the
 /// first octant and the symmetries (each within about 2e-16).
@@ -214,8 +214,8 @@ const fn trig_table() -> [(f64, f64); TRIG_STEPS] {
 }
 
 /// cos and sin of `|theta| <= 64` within [`TRIG_ERR`]: `theta = k h + d` with the step
-/// `h = 2 pi / TRIG_STEPS` (split in two so `k h` loses nothing), `|d| <= h / 2 < 0.025`, the
-/// table's `(cos, sin)(k h)` and short series for `d` (remainders below 1e-16), combined by the
+/// `h = 2 pi / TRIG_STEPS` (split in two so `k h` loses nothing), `|d| <= h / 2 < 0.0123`, the
+/// table's `(cos, sin)(k h)` and short series for `d` (remainders below 1e-17), combined by the
 /// angle-sum formulas.
 #[inline(always)]
 fn cos_sin_near(theta: f64) -> (f64, f64) {
@@ -229,8 +229,8 @@ fn cos_sin_near(theta: f64) -> (f64, f64) {
     let d = (theta - kf * H1) - kf * H2;
     let (ck, sk) = TRIG_TABLE[(kf as i64 as usize) & (TRIG_STEPS - 1)];
     let z = d * d;
-    let sin_d = d - d * z * (1.0 / 6.0 - z * (1.0 / 120.0 - z * (1.0 / 5040.0)));
-    let cos_d = 1.0 - z * (0.5 - z * (1.0 / 24.0 - z * (1.0 / 720.0 - z * (1.0 / 40320.0))));
+    let sin_d = d - d * z * (1.0 / 6.0 - z * (1.0 / 120.0));
+    let cos_d = 1.0 - z * (0.5 - z * (1.0 / 24.0 - z * (1.0 / 720.0)));
     (ck * cos_d - sk * sin_d, sk * cos_d + ck * sin_d)
 }
 
@@ -456,6 +456,18 @@ const T_HI: f32 = next_up(largest_f32_at_most(1.0 + EPS));
 /// `f64::from(|det|) <= 1e-14` exactly when `|det| <= DET_MIN`.
 const DET_MIN: f32 = largest_f32_at_most(1e-14);
 
+/// `[a, a, a, a, b, b, b, b, ...]`: lane `4 i + j` holds `v[i]`.
+#[inline(always)]
+fn repeat4([a, b, c, d]: [f32; 4]) -> [f32; 16] {
+    [a, a, a, a, b, b, b, b, c, c, c, c, d, d, d, d]
+}
+
+/// `[a, b, c, d, a, b, c, d, ...]`: lane `4 i + j` holds `v[j]`.
+#[inline(always)]
+fn tile4([a, b, c, d]: [f32; 4]) -> [f32; 16] {
+    [a, b, c, d, a, b, c, d, a, b, c, d, a, b, c, d]
+}
+
 /// detectron2 `get_intersection_points`: edge-edge intersections, then corners of each box
 /// inside the other. Returns the number of points written.
 ///
@@ -471,14 +483,14 @@ fn intersection_points(pts1: &[Pt; 4], pts2: &[Pt; 4], out: &mut [Pt; BUF]) -> u
         vec2[i] = pts2[(i + 1) % 4].sub(pts2[i]);
     }
     // Lane k = 4 i + j: edge i of box 1 (repeated) against edge j of box 2 (tiled).
-    let p1x: [f32; 16] = std::array::from_fn(|k| pts1[k / 4].x);
-    let p1y: [f32; 16] = std::array::from_fn(|k| pts1[k / 4].y);
-    let v1x: [f32; 16] = std::array::from_fn(|k| vec1[k / 4].x);
-    let v1y: [f32; 16] = std::array::from_fn(|k| vec1[k / 4].y);
-    let p2x: [f32; 16] = std::array::from_fn(|k| pts2[k % 4].x);
-    let p2y: [f32; 16] = std::array::from_fn(|k| pts2[k % 4].y);
-    let v2x: [f32; 16] = std::array::from_fn(|k| vec2[k % 4].x);
-    let v2y: [f32; 16] = std::array::from_fn(|k| vec2[k % 4].y);
+    let p1x = repeat4(pts1.map(|p| p.x));
+    let p1y = repeat4(pts1.map(|p| p.y));
+    let v1x = repeat4(vec1.map(|p| p.x));
+    let v1y = repeat4(vec1.map(|p| p.y));
+    let p2x = tile4(pts2.map(|p| p.x));
+    let p2y = tile4(pts2.map(|p| p.y));
+    let v2x = tile4(vec2.map(|p| p.x));
+    let v2y = tile4(vec2.map(|p| p.y));
     let mut t1 = [0.0f32; 16];
     let mut keep = [false; 16];
     for k in 0..16 {
