@@ -254,9 +254,9 @@ impl RpnHead {
     }
 
     /// `features`: `(B, C, H, W)`. Returns objectness logits `(B, H*W*A)` and deltas
-    /// `(B, H*W*A, 5)`, anchor index `(y * W + x) * A + k`. The 3x3 convolution runs as im2col
-    /// + matmul and the 1x1 convolutions as matmuls over `(B*H*W, C)`: same result as conv2d,
-    /// and a much faster backward on the CPU (candle's conv2d backward is a scalar
+    /// `(B, H*W*A, 5)`, anchor index `(y * W + x) * A + k`. The 3x3 convolution runs as
+    /// im2col plus matmul and the 1x1 convolutions as matmuls over `(B*H*W, C)`: same result as
+    /// conv2d, and a much faster backward on the CPU (candle's conv2d backward is a scalar
     /// conv_transpose2d there, docs/REFERENCE section 3).
     pub fn forward(&self, features: &Tensor) -> candle_core::Result<(Tensor, Tensor)> {
         let (b, c, h, w) = features.dims4()?;
