@@ -48,42 +48,46 @@ fn proposals(n: usize, seed: u64) -> (Vec<Obb>, Vec<f32>) {
 }
 
 fn bench_iou(c: &mut Criterion) {
-    // Overlapping pairs (the expensive case: the polygon intersection always runs).
-    let (boxes, _) = proposals(2000, 1);
-    let pairs: Vec<(Obb, Obb)> = boxes
-        .chunks(2)
-        .map(|p| {
-            (
-                p[0],
-                Obb::new(p[0].cx + 3.0, p[0].cy - 2.0, p[1].w, p[1].h, p[1].angle),
-            )
-        })
-        .collect();
     let mut g = c.benchmark_group("rotated_iou");
-    g.throughput(Throughput::Elements(pairs.len() as u64));
-    // The speed-up changed no result: check on these pairs before timing both.
-    for (x, y) in &pairs {
-        assert_eq!(
-            iou_rotated(x, y).to_bits(),
-            iou_before::iou_rotated_before(x, y).to_bits()
-        );
+    // Overlapping pairs (the expensive case: the polygon intersection always runs). With 1000
+    // pairs repeated the branch predictor learns much of the sequence; 10000 are closer to
+    // first-sight cost.
+    for n in [1000usize, 10_000] {
+        let (boxes, _) = proposals(2 * n, 1);
+        let pairs: Vec<(Obb, Obb)> = boxes
+            .chunks(2)
+            .map(|p| {
+                (
+                    p[0],
+                    Obb::new(p[0].cx + 3.0, p[0].cy - 2.0, p[1].w, p[1].h, p[1].angle),
+                )
+            })
+            .collect();
+        // The speed-up changed no result: check on these pairs before timing both.
+        for (x, y) in &pairs {
+            assert_eq!(
+                iou_rotated(x, y).to_bits(),
+                iou_before::iou_rotated_before(x, y).to_bits()
+            );
+        }
+        g.throughput(Throughput::Elements(pairs.len() as u64));
+        g.bench_function(format!("overlapping_pairs/n{n}"), |b| {
+            b.iter(|| {
+                pairs
+                    .iter()
+                    .map(|(x, y)| iou_rotated(black_box(x), black_box(y)))
+                    .sum::<f32>()
+            })
+        });
+        g.bench_function(format!("overlapping_pairs/n{n}/before"), |b| {
+            b.iter(|| {
+                pairs
+                    .iter()
+                    .map(|(x, y)| iou_before::iou_rotated_before(black_box(x), black_box(y)))
+                    .sum::<f32>()
+            })
+        });
     }
-    g.bench_function("overlapping_pairs/n1000", |b| {
-        b.iter(|| {
-            pairs
-                .iter()
-                .map(|(x, y)| iou_rotated(black_box(x), black_box(y)))
-                .sum::<f32>()
-        })
-    });
-    g.bench_function("overlapping_pairs/n1000/before", |b| {
-        b.iter(|| {
-            pairs
-                .iter()
-                .map(|(x, y)| iou_before::iou_rotated_before(black_box(x), black_box(y)))
-                .sum::<f32>()
-        })
-    });
     g.finish();
 }
 
