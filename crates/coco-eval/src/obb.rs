@@ -94,6 +94,7 @@ impl Obb {
 
 /// Rotated IoU of two oriented boxes, exactly as detectron2's `single_box_iou_rotated` computes
 /// it in float32 on the CPU. Boxes with area `w * h < 1e-14` give 0.
+#[inline]
 pub fn iou_rotated(a: &Obb, b: &Obb) -> f32 {
     // A quick look first: centres closer (in x and y) than half the sum of all sides, which
     // bounds the sum of the circumradii, go straight to the polygon path. It only decides
