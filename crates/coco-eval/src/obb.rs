@@ -9,7 +9,10 @@
 //! (`detectron2/layers/csrc/box_iou_rotated/box_iou_rotated_utils.h`, CPU path, `T = float`),
 //! keeping its float32 arithmetic, its double-precision comparisons against `EPS = 1e-5`, and the
 //! exact element order of libstdc++'s `std::sort` used in its Graham scan, so that IoU values at
-//! threshold boundaries fall on the same side as in detectron2's `RotatedCOCOeval`.
+//! threshold boundaries fall on the same side as in detectron2's `RotatedCOCOeval`. For speed some
+//! double comparisons run as the provably equivalent float ones, sin/cos come from a table whose
+//! float results are checked to equal libm's, and the pair path has an AVX2 build; none of this
+//! changes a bit of any result (tests: detectron2-port fixtures, libm, portable vs AVX2).
 //! [`iou_aabb`] is pycocotools' `bbIou` (maskApi.c) on `[x, y, w, h]` boxes in f64.
 
 use rayon::prelude::*;
