@@ -1,6 +1,6 @@
 //! Training augmentation on prepared frames: random flips with box transforms, random scale and
-//! random crop (the paper's augmentation), applied jointly to the radar plane, the BEV planes
-//! and the oriented boxes.
+//! random crop (the paper's augmentation), plus an optional random rotation about the image
+//! centre, applied jointly to the radar plane, the BEV planes and the oriented boxes.
 
 use coco_eval::obb::Obb;
 use rand::Rng;
@@ -21,6 +21,13 @@ pub struct AugmentConfig {
     /// Scale factor drawn uniformly from this range (1.0, 1.0 disables scaling).
     #[serde(default = "default_scale")]
     pub scale_range: (f64, f64),
+    /// Rotation about the image centre, degrees counter-clockwise as displayed, drawn uniformly
+    /// from this range ((0, 0) disables it; not in the paper). On a whole prepared frame the
+    /// centre is the sensor, so a rotation is the same scene seen with another ego heading:
+    /// it shows the detector every orientation of traffic (crossing roads at junctions) that a
+    /// training set driven mostly along one road direction lacks.
+    #[serde(default)]
+    pub rotate_range: (f64, f64),
     /// Random crops of a frame with objects contain at least one object's centre (mmdetection's
     /// `RandomCrop(allow_negative_crop=False)`): pick an object, then an offset uniformly among
     /// those that keep its centre inside. Without it, small crops of sparse RADIATE frames are
@@ -42,7 +49,13 @@ fn default_scale() -> (f64, f64) {
 
 impl Default for AugmentConfig {
     fn default() -> Self {
-        Self { hflip_prob: half(), vflip_prob: half(), scale_range: default_scale(), crop_contains_object: true }
+        Self {
+            hflip_prob: half(),
+            vflip_prob: half(),
+            scale_range: default_scale(),
+            rotate_range: (0.0, 0.0),
+            crop_contains_object: true,
+        }
     }
 }
 
@@ -63,8 +76,8 @@ pub struct Sample {
     pub classes: Vec<u32>,
 }
 
-/// Draws an augmentation and applies it, producing an `out_w x out_h` sample: flip, scale by
-/// `s`, then a random crop (zero padding where the scaled image is smaller). Boxes whose centre
+/// Draws an augmentation and applies it, producing an `out_w x out_h` sample: flip, rotate
+/// about the image centre, scale by `s`, then a random crop (zero padding where the scaled image is smaller). Boxes whose centre
 /// leaves the crop are dropped.
 pub fn augment<R: Rng>(
     sample: &Sample,
@@ -77,6 +90,8 @@ pub fn augment<R: Rng>(
     let vflip = rng.random_bool(cfg.vflip_prob.clamp(0.0, 1.0));
     let (lo, hi) = cfg.scale_range;
     let scale = if hi > lo { rng.random_range(lo..hi) } else { lo };
+    let (rlo, rhi) = cfg.rotate_range;
+    let rotate = if rhi > rlo { rng.random_range(rlo..rhi) } else { rlo };
     let scaled_w = sample.width as f64 * scale;
     let scaled_h = sample.height as f64 * scale;
     let max_ox = (scaled_w - out_w as f64).max(0.0);
@@ -98,23 +113,26 @@ pub fn augment<R: Rng>(
     };
     let centre = if cfg.crop_contains_object && !sample.boxes.is_empty() {
         let b = &sample.boxes[rng.random_range(0..sample.boxes.len())];
-        let probe = Affine { hflip, vflip, scale, ox: 0.0, oy: 0.0 }.map_box(b, sample.width, sample.height);
+        let probe = Affine { hflip, vflip, rotate, scale, ox: 0.0, oy: 0.0 }.map_box(b, sample.width, sample.height);
         Some((probe.cx as f64, probe.cy as f64))
     } else {
         None
     };
     let ox = draw(rng, max_ox, scaled_w, out_w, centre.map(|c| c.0));
     let oy = draw(rng, max_oy, scaled_h, out_h, centre.map(|c| c.1));
-    let t = Affine { hflip, vflip, scale, ox, oy };
+    let t = Affine { hflip, vflip, rotate, scale, ox, oy };
     apply(sample, out_w, out_h, &t)
 }
 
-/// Flip, scale and offset of one augmentation: output pixel (u, v) shows the flipped, scaled
-/// input at (u + ox, v + oy).
+/// Flip, rotation, scale and offset of one augmentation: output pixel (u, v) shows the flipped,
+/// rotated, scaled input at (u + ox, v + oy). Coordinates are continuous pixels (pixel `i` spans
+/// `[i, i + 1)`), as the boxes.
 #[derive(Clone, Copy, Debug)]
 pub struct Affine {
     pub hflip: bool,
     pub vflip: bool,
+    /// Degrees counter-clockwise as displayed, about the input image centre (after the flips).
+    pub rotate: f64,
     pub scale: f64,
     pub ox: f64,
     pub oy: f64,
@@ -127,6 +145,7 @@ impl Affine {
         Self {
             hflip: false,
             vflip: false,
+            rotate: 0.0,
             scale: 1.0,
             ox: (width as f64 - out_w as f64) / 2.0,
             oy: (height as f64 - out_h as f64) / 2.0,
@@ -146,6 +165,10 @@ impl Affine {
             cy = height as f64 - cy;
             angle = 180.0 - angle;
         }
+        if self.rotate != 0.0 {
+            (cx, cy) = rotate_about_centre(cx, cy, width, height, self.rotate);
+            angle += self.rotate;
+        }
         Obb {
             cx: (cx * self.scale - self.ox) as f32,
             cy: (cy * self.scale - self.oy) as f32,
@@ -154,6 +177,16 @@ impl Affine {
             angle: wrap_degrees(angle) as f32,
         }
     }
+}
+
+/// `(x, y)` (continuous pixels, y down) rotated by `degrees` counter-clockwise as displayed
+/// about the centre of a `width x height` image: a direction at angle `a`, `(cos a, -sin a)`,
+/// goes to `a + degrees`.
+fn rotate_about_centre(x: f64, y: f64, width: usize, height: usize, degrees: f64) -> (f64, f64) {
+    let (s, c) = degrees.to_radians().sin_cos();
+    let (mx, my) = (width as f64 / 2.0, height as f64 / 2.0);
+    let (dx, dy) = (x - mx, y - my);
+    (mx + dx * c + dy * s, my - dx * s + dy * c)
 }
 
 /// Angle wrapped to [-180, 180).
@@ -172,12 +205,15 @@ pub fn apply(sample: &Sample, out_w: usize, out_h: usize, t: &Affine) -> Sample 
     let mut bev = vec![0u8; n_bev * out_plane];
     let inv = 1.0 / t.scale;
     for v in 0..out_h {
-        // Source row coordinate in the flipped frame, pixel centres at +0.5.
-        let sy_f = (v as f64 + 0.5 + t.oy) * inv - 0.5;
-        let sy_f = if t.vflip { h as f64 - 1.0 - sy_f } else { sy_f };
+        // Continuous source coordinates in the flipped, rotated frame.
+        let ry = (v as f64 + 0.5 + t.oy) * inv;
         for u in 0..out_w {
-            let sx_f = (u as f64 + 0.5 + t.ox) * inv - 0.5;
-            let sx_f = if t.hflip { w as f64 - 1.0 - sx_f } else { sx_f };
+            let rx = (u as f64 + 0.5 + t.ox) * inv;
+            let (fx, fy) =
+                if t.rotate != 0.0 { rotate_about_centre(rx, ry, w, h, -t.rotate) } else { (rx, ry) };
+            // Undo the flips; pixel centres at +0.5.
+            let sx_f = if t.hflip { w as f64 - fx } else { fx } - 0.5;
+            let sy_f = if t.vflip { h as f64 - fy } else { fy } - 0.5;
             let o = v * out_w + u;
             radar[o] = bilinear(&sample.radar, w, h, sx_f, sy_f);
             let nx = sx_f.round();
@@ -289,6 +325,47 @@ mod tests {
     }
 
     #[test]
+    fn rotation_moves_pixels_and_boxes_together() {
+        // 16x16, centre (8, 8). Pixel (11, 4) has centre (11.5, 4.5): 3.5 right of and 3.5 above
+        // the centre. A quarter turn counter-clockwise as displayed puts it 3.5 left of and 3.5
+        // above the centre, (4.5, 4.5), i.e. pixel (4, 4); the box's angle grows by 90.
+        let b = Obb { cx: 11.5, cy: 4.5, w: 2.0, h: 4.0, angle: 10.0 };
+        let s = sample_with_dot(16, 16, 11, 4, b);
+        let t = Affine { rotate: 90.0, ..Affine::centre(16, 16, 16, 16) };
+        let out = apply(&s, 16, 16, &t);
+        assert_eq!(argmax(&out.radar, 16), (4, 4));
+        assert_eq!(argmax(&out.bev[..256], 16), (4, 4));
+        let m = out.boxes[0];
+        assert!((m.cx - 4.5).abs() < 1e-5 && (m.cy - 4.5).abs() < 1e-5, "{m:?}");
+        assert_eq!((m.w, m.h), (2.0, 4.0));
+        assert!((m.angle - 100.0).abs() < 1e-4, "{m:?}");
+    }
+
+    #[test]
+    fn rotated_box_corners_are_the_rotated_corners() {
+        // Any angle, with a flip first: the mapped box's corners are the original corners put
+        // through the same point map.
+        let b = Obb { cx: 7.0, cy: 5.0, w: 3.0, h: 6.0, angle: 25.0 };
+        let t = Affine { hflip: true, rotate: -37.0, ..Affine::centre(20, 12, 20, 12) };
+        let m = t.map_box(&b, 20, 12);
+        let mut want: Vec<(f32, f32)> = b
+            .corners()
+            .iter()
+            .map(|&(x, y)| {
+                let (x, y) = rotate_about_centre(20.0 - x as f64, y as f64, 20, 12, -37.0);
+                (x as f32, y as f32)
+            })
+            .collect();
+        let mut got = m.corners().to_vec();
+        let key = |p: &(f32, f32)| ((p.0 * 100.0).round() as i64, (p.1 * 100.0).round() as i64);
+        want.sort_by_key(key);
+        got.sort_by_key(key);
+        for (g, w) in got.iter().zip(&want) {
+            assert!((g.0 - w.0).abs() < 1e-3 && (g.1 - w.1).abs() < 1e-3, "{got:?} vs {want:?}");
+        }
+    }
+
+    #[test]
     fn crops_keep_an_object_when_asked() {
         use rand::SeedableRng;
         let b = Obb { cx: 60.0, cy: 5.0, w: 2.0, h: 2.0, angle: 0.0 };
@@ -310,7 +387,7 @@ mod tests {
         let mut s = sample_with_dot(16, 16, 4, 4, b);
         s.boxes.push(Obb { cx: 14.0, cy: 14.0, w: 2.0, h: 2.0, angle: 0.0 });
         s.classes.push(1);
-        let t = Affine { hflip: false, vflip: false, scale: 2.0, ox: 4.0, oy: 4.0 };
+        let t = Affine { hflip: false, vflip: false, rotate: 0.0, scale: 2.0, ox: 4.0, oy: 4.0 };
         let out = apply(&s, 8, 8, &t);
         assert_eq!(out.boxes, vec![Obb { cx: 4.0, cy: 4.0, w: 4.0, h: 4.0, angle: 0.0 }]);
         assert_eq!(out.classes, vec![0]);

@@ -168,6 +168,17 @@ impl TrainConfig {
         cfg.head.rpn.post_nms_topk_test = 300;
         cfg.head.roi.fc_dim = 256;
         cfg.solver = SolverConfig { warmup_iters: 100, steps: vec![1200], ..SolverConfig::default() };
+        // Short CPU schedules fit better without flips and scale jitter: the real-sample overfit
+        // check reaches AP50 0.89 without them, 0.82 with left-right flips only and 0.66 with
+        // the paper's flips and scale; on the synthetic demo they made no measurable difference
+        // at 500 iterations (0.264 vs 0.275). docs/TRAINING.md, docs/BENCHMARKS.md.
+        cfg.augment = AugmentConfig {
+            hflip_prob: 0.0,
+            vflip_prob: 0.0,
+            scale_range: (1.0, 1.0),
+            rotate_range: (0.0, 0.0),
+            crop_contains_object: true,
+        };
         cfg.data.crop = Some((512, 512));
         cfg.run = RunConfig {
             iterations: 1500,

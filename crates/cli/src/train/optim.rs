@@ -30,7 +30,12 @@ pub struct SolverConfig {
     /// LR factor at iteration 0 of the warm-up (detectron2 SOLVER.WARMUP_FACTOR 0.001).
     #[serde(default = "default_warmup_factor")]
     pub warmup_factor: f64,
-    /// Iterations at which the LR is multiplied by `gamma` (detectron2 SOLVER.STEPS).
+    /// How the LR decays after the warm-up: `step` (detectron2 WarmupMultiStepLR, the
+    /// default) or `cosine` (detectron2 WarmupCosineLR, to 0 at the run's last iteration).
+    #[serde(default)]
+    pub schedule: LrSchedule,
+    /// Iterations at which the LR is multiplied by `gamma` (detectron2 SOLVER.STEPS); `step`
+    /// schedule only.
     #[serde(default)]
     pub steps: Vec<usize>,
     /// Step-decay factor (detectron2 SOLVER.GAMMA 0.1).
@@ -40,6 +45,18 @@ pub struct SolverConfig {
     /// (detectron2 CLIP_GRADIENTS is off by default; radfuse defaults to 10 for robustness).
     #[serde(default = "default_clip")]
     pub clip_grad_norm: Option<f64>,
+}
+
+/// The LR decay after the warm-up (detectron2 SOLVER.LR_SCHEDULER_NAME).
+#[derive(Clone, Copy, Debug, Default, Serialize, Deserialize, PartialEq, Eq)]
+#[serde(rename_all = "snake_case")]
+pub enum LrSchedule {
+    /// Multiply by `gamma` at each of `steps` (WarmupMultiStepLR).
+    #[default]
+    Step,
+    /// `0.5 (1 + cos(pi i / max_iter))`, reaching 0 at the last iteration (WarmupCosineLR with
+    /// SOLVER.BASE_LR_END 0). Adapts to any `--iterations`.
+    Cosine,
 }
 
 fn default_lr() -> f64 {
@@ -72,6 +89,7 @@ impl Default for SolverConfig {
             weight_decay: default_weight_decay(),
             warmup_iters: default_warmup_iters(),
             warmup_factor: default_warmup_factor(),
+            schedule: LrSchedule::Step,
             steps: Vec::new(),
             gamma: default_gamma(),
             clip_grad_norm: default_clip(),
@@ -80,17 +98,27 @@ impl Default for SolverConfig {
 }
 
 impl SolverConfig {
-    /// Learning rate at `iteration` (0-based): detectron2's WarmupMultiStepLR with linear warm-up,
-    /// `lr = base * warmup(i) * gamma^(number of steps <= i)`.
-    pub fn lr_at(&self, iteration: usize) -> f64 {
+    /// Learning rate at `iteration` (0-based) of a run of `max_iter` iterations: detectron2's
+    /// linear warm-up times the decay, `gamma^(number of steps <= i)` for `step` and
+    /// `0.5 (1 + cos(pi i / max_iter))` for `cosine`.
+    pub fn lr_at(&self, iteration: usize, max_iter: usize) -> f64 {
         let warmup = if iteration >= self.warmup_iters || self.warmup_iters == 0 {
             1.0
         } else {
             let alpha = iteration as f64 / self.warmup_iters as f64;
             self.warmup_factor * (1.0 - alpha) + alpha
         };
-        let decays = self.steps.iter().filter(|&&s| s <= iteration).count();
-        self.base_lr * warmup * self.gamma.powi(decays as i32)
+        let decay = match self.schedule {
+            LrSchedule::Step => {
+                let decays = self.steps.iter().filter(|&&s| s <= iteration).count();
+                self.gamma.powi(decays as i32)
+            }
+            LrSchedule::Cosine => {
+                let t = (iteration as f64 / max_iter.max(1) as f64).min(1.0);
+                0.5 * (1.0 + (std::f64::consts::PI * t).cos())
+            }
+        };
+        self.base_lr * warmup * decay
     }
 }
 
@@ -111,14 +139,16 @@ pub struct Sgd {
     /// Momentum buffers, by parameter name, created on first use.
     velocity: HashMap<String, Tensor>,
     cfg: SolverConfig,
+    /// The run's length (the cosine schedule's end).
+    max_iter: usize,
 }
 
 impl Sgd {
     /// Optimises `params` (name, variable). Non-trainable entries (BatchNorm running statistics)
-    /// must be left out by the caller.
-    pub fn new(mut params: Vec<(String, Var)>, cfg: SolverConfig) -> Self {
+    /// must be left out by the caller. `max_iter` is the run's length (the cosine schedule's end).
+    pub fn new(mut params: Vec<(String, Var)>, cfg: SolverConfig, max_iter: usize) -> Self {
         params.sort_by(|a, b| a.0.cmp(&b.0));
-        Self { params, velocity: HashMap::new(), cfg }
+        Self { params, velocity: HashMap::new(), cfg, max_iter }
     }
 
     /// Global L2 norm of the gradients of all parameters that have one.
@@ -136,7 +166,7 @@ impl Sgd {
     /// global norm from [`Sgd::grad_norm`] (for clipping). A non-finite norm must be handled by
     /// the caller (the trainer skips such steps).
     pub fn step(&mut self, grads: &GradStore, iteration: usize, grad_norm: f64) -> candle_core::Result<StepStats> {
-        let lr = self.cfg.lr_at(iteration);
+        let lr = self.cfg.lr_at(iteration, self.max_iter);
         let clip_scale = match self.cfg.clip_grad_norm {
             Some(max) if grad_norm > max => max / (grad_norm + 1e-6),
             _ => 1.0,
@@ -187,12 +217,23 @@ mod tests {
     fn schedule_matches_detectron2_warmup_multistep() {
         let cfg = SolverConfig { warmup_iters: 100, steps: vec![200, 300], ..Default::default() };
         // iteration 0: base * warmup_factor.
-        assert!((cfg.lr_at(0) - 0.02 * 0.001).abs() < 1e-15);
+        assert!((cfg.lr_at(0, 1000) - 0.02 * 0.001).abs() < 1e-15);
         // iteration 50: alpha 0.5 -> factor 0.001 * 0.5 + 0.5 = 0.5005.
-        assert!((cfg.lr_at(50) - 0.02 * 0.5005).abs() < 1e-15);
-        assert_eq!(cfg.lr_at(100), 0.02);
-        assert!((cfg.lr_at(200) - 0.002).abs() < 1e-15);
-        assert!((cfg.lr_at(300) - 0.0002).abs() < 1e-15);
+        assert!((cfg.lr_at(50, 1000) - 0.02 * 0.5005).abs() < 1e-15);
+        assert_eq!(cfg.lr_at(100, 1000), 0.02);
+        assert!((cfg.lr_at(200, 1000) - 0.002).abs() < 1e-15);
+        assert!((cfg.lr_at(300, 1000) - 0.0002).abs() < 1e-15);
+    }
+
+    #[test]
+    fn cosine_schedule_matches_detectron2_warmup_cosine() {
+        let cfg = SolverConfig { warmup_iters: 100, schedule: LrSchedule::Cosine, ..Default::default() };
+        // Warm-up factor times the cosine: at 50 of 400, 0.5005 * 0.5 (1 + cos(pi / 8)).
+        let want = 0.02 * 0.5005 * 0.5 * (1.0 + (std::f64::consts::PI / 8.0).cos());
+        assert!((cfg.lr_at(50, 400) - want).abs() < 1e-15);
+        assert!((cfg.lr_at(200, 400) - 0.01).abs() < 1e-15);
+        assert!(cfg.lr_at(399, 400) < 0.02 * 1e-4);
+        assert_eq!(cfg.lr_at(400, 400), 0.0);
     }
 
     #[test]
@@ -208,7 +249,7 @@ mod tests {
             clip_grad_norm: None,
             ..Default::default()
         };
-        let mut opt = Sgd::new(vec![("w".into(), w.clone()), ("b".into(), b.clone())], cfg);
+        let mut opt = Sgd::new(vec![("w".into(), w.clone()), ("b".into(), b.clone())], cfg, 100);
         for it in 0..2 {
             // loss = sum(w) + sum(b): gradient 1 everywhere.
             let loss = (w.as_tensor().sum_all()? + b.as_tensor().sum_all()?)?;
@@ -250,7 +291,7 @@ mod tests {
             clip_grad_norm: Some(1.0),
             ..Default::default()
         };
-        let mut opt = Sgd::new(vec![("w".into(), w.clone())], cfg);
+        let mut opt = Sgd::new(vec![("w".into(), w.clone())], cfg, 100);
         // gradient (3, 4): norm 5, clipped to norm 1 -> step (-0.6, -0.8).
         let coeffs = Tensor::from_slice(&[3.0f32, 4.0], 2, &dev)?;
         let grads = (w.as_tensor() * &coeffs)?.sum_all()?.backward()?;

@@ -149,7 +149,7 @@ pub fn train(job: TrainJob) -> Result<TrainSummary> {
     let crop = cfg.data.crop.unwrap_or((grid.width as usize, grid.height as usize));
 
     let det = Detector::new(&cfg, state.seed, &job.device)?;
-    let mut opt = Sgd::new(det.trainable(), cfg.solver.clone());
+    let mut opt = Sgd::new(det.trainable(), cfg.solver.clone(), cfg.run.iterations);
     if let Some(dir) = &resume_from {
         let mut varmap = det.varmap.clone();
         varmap.load(dir.join("model.safetensors")).with_context(|| format!("loading {}", dir.display()))?;
