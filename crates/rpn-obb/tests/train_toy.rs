@@ -22,7 +22,7 @@ fn gt_boxes() -> Vec<Obb> {
     ]
 }
 
-/// (1, C, H, W): per box a Gaussian blob (sigma 1 cell, peak 4) at its centre, with channels carrying
+/// (1, C, H, W): per box an oriented Gaussian blob (peak 4) at its centre, with channels carrying
 /// 1, cos 2a, sin 2a, w/32, h/32 and the sub-cell centre offsets.
 fn toy_features(boxes: &[Obb]) -> Tensor {
     let mut data = vec![0f32; C * H * W];
@@ -39,9 +39,16 @@ fn toy_features(boxes: &[Obb]) -> Tensor {
             fy - fy.round(),
             0.5,
         ];
+        // Oriented blob: sigma half the box's width and height (in cells) along its axes, so
+        // that RoIAlign over a rotated proposal sees how far the proposal is turned from the box.
+        let (sa, ca) = b.angle.to_radians().sin_cos();
+        let (su, sv) = (b.w / 2.0 / STRIDE as f32, b.h / 2.0 / STRIDE as f32);
         for y in 0..H {
             for x in 0..W {
-                let d2 = (x as f32 - fx).powi(2) + (y as f32 - fy).powi(2);
+                let (dx, dy) = (x as f32 - fx, y as f32 - fy);
+                // Box frame: u along the width (cos a, -sin a), v along the height (sin a, cos a).
+                let (u, v) = (dx * ca - dy * sa, dx * sa + dy * ca);
+                let d2 = (u / su).powi(2) + (v / sv).powi(2);
                 let g = 4.0 * (-d2 / 2.0).exp();
                 for (ch, v) in chans.iter().enumerate() {
                     data[(ch * H + y) * W + x] += g * v;
@@ -52,8 +59,10 @@ fn toy_features(boxes: &[Obb]) -> Tensor {
     Tensor::from_vec(data, (1, C, H, W), &Device::Cpu).unwrap()
 }
 
-/// Candle's CPU RNG cannot be seeded: redraw every non-zero variable from a seeded normal of
-/// the same root-mean-square, so the test is deterministic.
+/// Candle's CPU RNG cannot be seeded: redraw every non-zero variable from a seeded normal, so
+/// the test is deterministic. The normal's sigma is the head's init scale snapped from the
+/// drawn values: detectron2's N(0, 0.01) and N(0, 0.001), or c2_xavier_fill's 1/sqrt(fan_in)
+/// (the sample RMS itself varies from run to run, and with it the whole training curve).
 fn reseed(vm: &VarMap, seed: u64) {
     use rand_distr::{Distribution, Normal};
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
@@ -67,7 +76,15 @@ fn reseed(vm: &VarMap, seed: u64) {
         if rms == 0.0 {
             continue;
         }
-        let normal = Normal::new(0.0, rms).unwrap();
+        let fan_in = values.len() / var.as_tensor().dims()[0];
+        let sigma = [0.01f32, 0.001, 1.0 / (fan_in as f32).sqrt()]
+            .into_iter()
+            .min_by(|a, b| {
+                let d = |s: f32| (s.ln() - rms.ln()).abs();
+                d(*a).total_cmp(&d(*b))
+            })
+            .unwrap();
+        let normal = Normal::new(0.0, sigma).unwrap();
         let fresh: Vec<f32> = (0..values.len()).map(|_| normal.sample(&mut rng)).collect();
         var.set(&Tensor::from_vec(fresh, var.as_tensor().dims(), &Device::Cpu).unwrap())
             .unwrap();
@@ -96,11 +113,13 @@ fn head_learns_toy_boxes() {
     }];
     let image = (H * STRIDE, W * STRIDE);
     // SGD without momentum needs thousands of steps from detectron2's N(0, 0.01) init; AdamW
-    // converges in 150.
+    // at 0.005 with a step decay converges in 200. The run is deterministic (seeded init and
+    // sampling); at 0.01 the RoI angle regression kept oscillating and 3 of 6 init seeds failed,
+    // at 0.005 one of 6 (seed 2) ends a box at IoU 0.34.
     let mut opt = AdamW::new(
         vm.all_vars(),
         ParamsAdamW {
-            lr: 0.01,
+            lr: 0.005,
             weight_decay: 0.0,
             ..Default::default()
         },
@@ -108,7 +127,11 @@ fn head_learns_toy_boxes() {
     .unwrap();
     let mut rng = ChaCha8Rng::seed_from_u64(0);
     let mut history = Vec::new();
-    for _ in 0..150 {
+    for step in 0..200 {
+        // Step decay by 10 for the last quarter (detectron2's schedule shape).
+        if step == 150 {
+            opt.set_learning_rate(0.0005);
+        }
         let losses = head.loss(&features, image, &targets, &mut rng).unwrap();
         history.push(losses.total.to_scalar::<f32>().unwrap());
         opt.backward_step(&losses.total).unwrap();
