@@ -1,6 +1,6 @@
 //! Training augmentation on prepared frames: random flips with box transforms, random scale and
-//! random crop (the paper's augmentation), plus an optional random rotation about the image
-//! centre, applied jointly to the radar plane, the BEV planes and the oriented boxes.
+//! random crop (the paper's augmentation), plus optional random rotations about the image
+//! centre (quarter turns, or any angle in a range), applied jointly to the radar plane, the BEV planes and the oriented boxes.
 
 use coco_eval::obb::Obb;
 use rand::Rng;
@@ -28,6 +28,12 @@ pub struct AugmentConfig {
     /// training set driven mostly along one road direction lacks.
     #[serde(default)]
     pub rotate_range: (f64, f64),
+    /// Probability of a quarter turn about the image centre, +90 or -90 degrees with equal odds,
+    /// on top of `rotate_range` (0 disables it; not in the paper). Exact on square images
+    /// (pixel centres land on pixel centres, no interpolation): it turns traffic along the road
+    /// into crossing traffic, which junction scenes have and most training roads lack.
+    #[serde(default)]
+    pub quarter_turn_prob: f64,
     /// Random crops of a frame with objects contain at least one object's centre (mmdetection's
     /// `RandomCrop(allow_negative_crop=False)`): pick an object, then an offset uniformly among
     /// those that keep its centre inside. Without it, small crops of sparse RADIATE frames are
@@ -54,6 +60,7 @@ impl Default for AugmentConfig {
             vflip_prob: half(),
             scale_range: default_scale(),
             rotate_range: (0.0, 0.0),
+            quarter_turn_prob: 0.0,
             crop_contains_object: true,
         }
     }
@@ -91,7 +98,10 @@ pub fn augment<R: Rng>(
     let (lo, hi) = cfg.scale_range;
     let scale = if hi > lo { rng.random_range(lo..hi) } else { lo };
     let (rlo, rhi) = cfg.rotate_range;
-    let rotate = if rhi > rlo { rng.random_range(rlo..rhi) } else { rlo };
+    let mut rotate = if rhi > rlo { rng.random_range(rlo..rhi) } else { rlo };
+    if rng.random_bool(cfg.quarter_turn_prob.clamp(0.0, 1.0)) {
+        rotate += if rng.random_bool(0.5) { 90.0 } else { -90.0 };
+    }
     let scaled_w = sample.width as f64 * scale;
     let scaled_h = sample.height as f64 * scale;
     let max_ox = (scaled_w - out_w as f64).max(0.0);
@@ -363,6 +373,46 @@ mod tests {
         for (g, w) in got.iter().zip(&want) {
             assert!((g.0 - w.0).abs() < 1e-3 && (g.1 - w.1).abs() < 1e-3, "{got:?} vs {want:?}");
         }
+    }
+
+    #[test]
+    fn quarter_turns_are_exact_and_keep_boxes_on_their_pixels() {
+        use rand::SeedableRng;
+        // A 2x4 box (long along y) around a bright 2x4 patch of an 8x8 image.
+        let b = Obb { cx: 3.0, cy: 4.0, w: 2.0, h: 4.0, angle: 0.0 };
+        let mut s = sample_with_dot(8, 8, 2, 2, b);
+        for y in 2..6 {
+            for x in 2..4 {
+                s.radar[y * 8 + x] = 200;
+            }
+        }
+        let cfg = AugmentConfig {
+            hflip_prob: 0.0,
+            vflip_prob: 0.0,
+            scale_range: (1.0, 1.0),
+            quarter_turn_prob: 1.0,
+            ..AugmentConfig::default()
+        };
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        let mut seen = std::collections::HashSet::new();
+        for _ in 0..20 {
+            let out = augment(&s, 8, 8, &cfg, &mut rng);
+            // Every pixel value is an input pixel value (no interpolation) ...
+            assert!(out.radar.iter().all(|&v| v == 0 || v == 200), "{:?}", out.radar);
+            let bright: Vec<(usize, usize)> =
+                (0..64).filter(|&i| out.radar[i] == 200).map(|i| (i % 8, i / 8)).collect();
+            assert_eq!(bright.len(), 8);
+            // ... the patch now lies across (4 wide, 2 high), and the box is on it.
+            let (xs, ys): (Vec<_>, Vec<_>) = bright.iter().copied().unzip();
+            let (x0, x1) = (*xs.iter().min().unwrap(), *xs.iter().max().unwrap());
+            let (y0, y1) = (*ys.iter().min().unwrap(), *ys.iter().max().unwrap());
+            assert_eq!((x1 - x0, y1 - y0), (3, 1));
+            let m = out.boxes[0];
+            assert!((m.cx - (x0 + x1 + 1) as f32 / 2.0).abs() < 1e-4 && (m.cy - (y0 + y1 + 1) as f32 / 2.0).abs() < 1e-4, "{m:?}");
+            assert!((m.angle.abs() - 90.0).abs() < 1e-4 && (m.w, m.h) == (2.0, 4.0), "{m:?}");
+            seen.insert(m.angle as i32);
+        }
+        assert_eq!(seen.len(), 2, "both turn directions are drawn: {seen:?}");
     }
 
     #[test]

@@ -18,7 +18,7 @@ use anyhow::{Context, Result, bail};
 use candle_nn::VarMap;
 use serde::{Deserialize, Serialize};
 
-use super::optim::Sgd;
+use super::optim::Optimizer;
 
 /// Everything besides tensors needed to continue a run exactly.
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
@@ -52,7 +52,7 @@ pub struct DataProvenance {
 }
 
 /// Writes a checkpoint for `state.iteration` and points `last.json` at it.
-pub fn save(run: &Path, vars: &VarMap, opt: &Sgd, state: &TrainState) -> Result<PathBuf> {
+pub fn save(run: &Path, vars: &VarMap, opt: &Optimizer, state: &TrainState) -> Result<PathBuf> {
     let dir_name = format!("iter_{:07}", state.iteration);
     let checkpoints = run.join("checkpoints");
     fs::create_dir_all(&checkpoints).with_context(|| format!("creating {}", checkpoints.display()))?;

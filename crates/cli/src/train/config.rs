@@ -177,6 +177,7 @@ impl TrainConfig {
             vflip_prob: 0.0,
             scale_range: (1.0, 1.0),
             rotate_range: (0.0, 0.0),
+            quarter_turn_prob: 0.0,
             crop_contains_object: true,
         };
         cfg.data.crop = Some((512, 512));

@@ -1,5 +1,6 @@
-//! SGD with momentum and decoupled-from-norm weight decay, the warm-up + step LR schedule, and
-//! gradient clipping: what candle-nn's `SGD` lacks (REFERENCE.md §3).
+//! The optimisers (SGD with momentum, the paper's; AdamW as an option), weight decay kept off
+//! BatchNorm and biases, the warm-up + step or cosine LR schedule, and gradient clipping: what
+//! candle-nn's `SGD` lacks (REFERENCE.md §3).
 
 use std::collections::HashMap;
 use std::path::Path;
@@ -14,14 +15,25 @@ use serde::{Deserialize, Serialize};
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct SolverConfig {
+    /// The update rule: `sgd` (the paper) or `adamw`.
+    #[serde(default)]
+    pub optimizer: OptimizerKind,
     /// Base learning rate (the paper: 0.02).
     #[serde(default = "default_lr")]
     pub base_lr: f64,
-    /// Momentum (detectron2 SOLVER.MOMENTUM 0.9).
+    /// Momentum (detectron2 SOLVER.MOMENTUM 0.9); `sgd` only.
     #[serde(default = "default_momentum")]
     pub momentum: f64,
+    /// AdamW's moment decay rates (beta1, beta2) (PyTorch `torch.optim.AdamW` defaults 0.9,
+    /// 0.999); `adamw` only.
+    #[serde(default = "default_betas")]
+    pub betas: (f64, f64),
+    /// AdamW's denominator epsilon (PyTorch default 1e-8); `adamw` only.
+    #[serde(default = "default_eps")]
+    pub eps: f64,
     /// Weight decay on weights of rank >= 2 (detectron2 SOLVER.WEIGHT_DECAY 1e-4). BatchNorm
-    /// parameters and biases (rank 1) get none.
+    /// parameters and biases (rank 1) get none. SGD adds it to the gradient (L2, as PyTorch's
+    /// SGD); AdamW applies it to the weight, decoupled (`w -= lr wd w`).
     #[serde(default = "default_weight_decay")]
     pub weight_decay: f64,
     /// Linear warm-up length in iterations (detectron2 SOLVER.WARMUP_ITERS 1000).
@@ -47,6 +59,19 @@ pub struct SolverConfig {
     pub clip_grad_norm: Option<f64>,
 }
 
+/// The update rule.
+#[derive(Clone, Copy, Debug, Default, Serialize, Deserialize, PartialEq, Eq)]
+pub enum OptimizerKind {
+    /// SGD with momentum, PyTorch semantics (the paper: "SGD optimizer").
+    #[default]
+    #[serde(rename = "sgd")]
+    Sgd,
+    /// AdamW (Loshchilov and Hutter), PyTorch `torch.optim.AdamW` semantics with bias
+    /// correction: converges faster in short from-scratch CPU runs (docs/TRAINING.md).
+    #[serde(rename = "adamw")]
+    AdamW,
+}
+
 /// The LR decay after the warm-up (detectron2 SOLVER.LR_SCHEDULER_NAME).
 #[derive(Clone, Copy, Debug, Default, Serialize, Deserialize, PartialEq, Eq)]
 #[serde(rename_all = "snake_case")]
@@ -64,6 +89,12 @@ fn default_lr() -> f64 {
 }
 fn default_momentum() -> f64 {
     0.9
+}
+fn default_betas() -> (f64, f64) {
+    (0.9, 0.999)
+}
+fn default_eps() -> f64 {
+    1e-8
 }
 fn default_weight_decay() -> f64 {
     1e-4
@@ -84,8 +115,11 @@ fn default_clip() -> Option<f64> {
 impl Default for SolverConfig {
     fn default() -> Self {
         Self {
+            optimizer: OptimizerKind::Sgd,
             base_lr: default_lr(),
             momentum: default_momentum(),
+            betas: default_betas(),
+            eps: default_eps(),
             weight_decay: default_weight_decay(),
             warmup_iters: default_warmup_iters(),
             warmup_factor: default_warmup_factor(),
@@ -131,24 +165,33 @@ pub struct StepStats {
     pub lr: f64,
 }
 
-/// SGD with momentum, PyTorch semantics (`v = mu v + g`, `w -= lr v`, no dampening), weight
-/// decay added to the gradient of rank >= 2 parameters only.
-pub struct Sgd {
+/// The optimiser of [`SolverConfig::optimizer`]. SGD: PyTorch semantics (`v = mu v + g`,
+/// `w -= lr v`, no dampening), weight decay added to the gradient of rank >= 2 parameters.
+/// AdamW: PyTorch semantics (`m = b1 m + (1 - b1) g`, `v = b2 v + (1 - b2) g^2`,
+/// `w -= lr wd w + lr m_hat / (sqrt(v_hat) + eps)` with bias-corrected moments), decay on rank
+/// >= 2 parameters only.
+pub struct Optimizer {
     /// Trainable variables by name, in name order (deterministic iteration).
     params: Vec<(String, Var)>,
-    /// Momentum buffers, by parameter name, created on first use.
-    velocity: HashMap<String, Tensor>,
+    /// State buffers by key, created on first use: SGD `NAME` (momentum); AdamW `m.NAME`,
+    /// `v.NAME` (moments) and [`ADAM_STEPS`] (the number of updates taken, for bias correction).
+    state: HashMap<String, Tensor>,
     cfg: SolverConfig,
     /// The run's length (the cosine schedule's end).
     max_iter: usize,
+    /// AdamW updates taken so far (skipped non-finite steps do not count).
+    adam_steps: u64,
 }
 
-impl Sgd {
+/// State key of AdamW's update count.
+const ADAM_STEPS: &str = "__adamw_steps";
+
+impl Optimizer {
     /// Optimises `params` (name, variable). Non-trainable entries (BatchNorm running statistics)
     /// must be left out by the caller. `max_iter` is the run's length (the cosine schedule's end).
     pub fn new(mut params: Vec<(String, Var)>, cfg: SolverConfig, max_iter: usize) -> Self {
         params.sort_by(|a, b| a.0.cmp(&b.0));
-        Self { params, velocity: HashMap::new(), cfg, max_iter }
+        Self { params, state: HashMap::new(), cfg, max_iter, adam_steps: 0 }
     }
 
     /// Global L2 norm of the gradients of all parameters that have one.
@@ -163,48 +206,95 @@ impl Sgd {
     }
 
     /// One step at `iteration` (which sets the LR through the schedule), given the gradients'
-    /// global norm from [`Sgd::grad_norm`] (for clipping). A non-finite norm must be handled by
-    /// the caller (the trainer skips such steps).
+    /// global norm from [`Optimizer::grad_norm`] (for clipping). A non-finite norm must be
+    /// handled by the caller (the trainer skips such steps).
     pub fn step(&mut self, grads: &GradStore, iteration: usize, grad_norm: f64) -> candle_core::Result<StepStats> {
         let lr = self.cfg.lr_at(iteration, self.max_iter);
         let clip_scale = match self.cfg.clip_grad_norm {
             Some(max) if grad_norm > max => max / (grad_norm + 1e-6),
             _ => 1.0,
         };
+        if self.cfg.optimizer == OptimizerKind::AdamW {
+            self.adam_steps += 1;
+        }
         for (name, var) in &self.params {
             let Some(grad) = grads.get(var.as_tensor()) else { continue };
             // Detached: a gradient can carry its graph (and with it the step's activations),
-            // which the momentum buffer would otherwise keep alive from step to step.
+            // which the state buffers would otherwise keep alive from step to step.
             let grad = grad.detach();
             let w = var.as_tensor().detach();
-            let mut g = if clip_scale != 1.0 { (grad * clip_scale)? } else { grad };
-            if self.cfg.weight_decay != 0.0 && var.rank() >= 2 {
-                g = (g + (&w * self.cfg.weight_decay)?)?;
+            let g = if clip_scale != 1.0 { (grad * clip_scale)? } else { grad };
+            let decay = self.cfg.weight_decay != 0.0 && var.rank() >= 2;
+            match self.cfg.optimizer {
+                OptimizerKind::Sgd => {
+                    let g = if decay { (g + (&w * self.cfg.weight_decay)?)? } else { g };
+                    let v = match self.state.get(name) {
+                        Some(prev) if self.cfg.momentum != 0.0 => ((prev * self.cfg.momentum)? + g)?,
+                        _ => g,
+                    };
+                    var.set(&(w - (&v * lr)?)?)?;
+                    self.state.insert(name.clone(), v);
+                }
+                OptimizerKind::AdamW => {
+                    let (b1, b2) = self.cfg.betas;
+                    let (mk, vk) = (format!("m.{name}"), format!("v.{name}"));
+                    let m = match self.state.get(&mk) {
+                        Some(prev) => ((prev * b1)? + (&g * (1.0 - b1))?)?,
+                        None => (&g * (1.0 - b1))?,
+                    };
+                    let g2 = g.sqr()?;
+                    let v = match self.state.get(&vk) {
+                        Some(prev) => ((prev * b2)? + (&g2 * (1.0 - b2))?)?,
+                        None => (&g2 * (1.0 - b2))?,
+                    };
+                    let t = self.adam_steps as i32;
+                    let c1 = 1.0 - b1.powi(t);
+                    let c2 = 1.0 - b2.powi(t);
+                    // PyTorch: denom = sqrt(v) / sqrt(c2) + eps; w -= (lr / c1) m / denom.
+                    let denom = ((v.sqrt()? / c2.sqrt())? + self.cfg.eps)?;
+                    let update = ((&m / &denom)? * (lr / c1))?;
+                    let w = if decay { (&w * (1.0 - lr * self.cfg.weight_decay))? } else { w };
+                    var.set(&(w - update)?)?;
+                    self.state.insert(mk, m);
+                    self.state.insert(vk, v);
+                }
             }
-            let v = match self.velocity.get(name) {
-                Some(prev) if self.cfg.momentum != 0.0 => ((prev * self.cfg.momentum)? + g)?,
-                _ => g,
-            };
-            var.set(&(w - (&v * lr)?)?)?;
-            self.velocity.insert(name.clone(), v);
         }
         Ok(StepStats { grad_norm, lr })
     }
 
-    /// Saves the momentum buffers to a safetensors file.
+    /// Saves the state buffers (and AdamW's update count) to a safetensors file.
     pub fn save(&self, path: &Path) -> candle_core::Result<()> {
-        candle_core::safetensors::save(&self.velocity, path)
+        let mut state = self.state.clone();
+        if self.cfg.optimizer == OptimizerKind::AdamW {
+            let device = self.params.first().map_or(Device::Cpu, |(_, v)| v.device().clone());
+            state.insert(ADAM_STEPS.into(), Tensor::new(&[self.adam_steps as f64], &device)?);
+        }
+        candle_core::safetensors::save(&state, path)
     }
 
-    /// Restores momentum buffers saved by [`Sgd::save`]; names not in this optimiser are an error.
+    /// Restores state saved by [`Optimizer::save`] with the same optimiser kind; keys that do
+    /// not belong to this optimiser's parameters are an error.
     pub fn load(&mut self, path: &Path, device: &Device) -> candle_core::Result<()> {
-        let loaded = candle_core::safetensors::load(path, device)?;
-        for name in loaded.keys() {
-            if !self.params.iter().any(|(n, _)| n == name) {
-                candle_core::bail!("{}: momentum for unknown parameter {name:?}", path.display());
+        let mut loaded = candle_core::safetensors::load(path, device)?;
+        self.adam_steps = match loaded.remove(ADAM_STEPS) {
+            Some(t) if self.cfg.optimizer == OptimizerKind::AdamW => t.to_vec1::<f64>()?[0] as u64,
+            Some(_) => candle_core::bail!("{}: AdamW state, but the config's optimizer is sgd", path.display()),
+            None if self.cfg.optimizer == OptimizerKind::AdamW && !loaded.is_empty() => {
+                candle_core::bail!("{}: SGD state, but the config's optimizer is adamw", path.display())
+            }
+            None => 0,
+        };
+        for key in loaded.keys() {
+            let name = match self.cfg.optimizer {
+                OptimizerKind::Sgd => Some(key.as_str()),
+                OptimizerKind::AdamW => key.strip_prefix("m.").or_else(|| key.strip_prefix("v.")),
+            };
+            if !name.is_some_and(|n| self.params.iter().any(|(p, _)| p == n)) {
+                candle_core::bail!("{}: optimiser state {key:?} for an unknown parameter", path.display());
             }
         }
-        self.velocity = loaded;
+        self.state = loaded;
         Ok(())
     }
 }
@@ -249,7 +339,7 @@ mod tests {
             clip_grad_norm: None,
             ..Default::default()
         };
-        let mut opt = Sgd::new(vec![("w".into(), w.clone()), ("b".into(), b.clone())], cfg, 100);
+        let mut opt = Optimizer::new(vec![("w".into(), w.clone()), ("b".into(), b.clone())], cfg, 100);
         for it in 0..2 {
             // loss = sum(w) + sum(b): gradient 1 everywhere.
             let loss = (w.as_tensor().sum_all()? + b.as_tensor().sum_all()?)?;
@@ -280,6 +370,86 @@ mod tests {
     }
 
     #[test]
+    fn adamw_matches_hand_computed_pytorch_update() -> candle_core::Result<()> {
+        let dev = Device::Cpu;
+        let w = Var::from_slice(&[1.0f32, 2.0, 3.0, 4.0], (2, 2), &dev)?;
+        let b = Var::from_slice(&[1.0f32, -1.0], 2, &dev)?;
+        let cfg = SolverConfig {
+            optimizer: OptimizerKind::AdamW,
+            base_lr: 0.1,
+            weight_decay: 0.01,
+            warmup_iters: 0,
+            clip_grad_norm: None,
+            ..Default::default()
+        };
+        let mut opt = Optimizer::new(vec![("w".into(), w.clone()), ("b".into(), b.clone())], cfg, 100);
+        // loss = sum(w^2) + sum(b): gradients 2w and 1.
+        let mut expect_w = [1.0f64, 2.0, 3.0, 4.0];
+        let mut expect_b = [1.0f64, -1.0];
+        let (mut mw, mut vw, mut mb, mut vb) = ([0.0f64; 4], [0.0f64; 4], [0.0f64; 2], [0.0f64; 2]);
+        for it in 0..3 {
+            let loss = (w.as_tensor().sqr()?.sum_all()? + b.as_tensor().sum_all()?)?;
+            let grads = loss.backward()?;
+            let norm = opt.grad_norm(&grads)?;
+            opt.step(&grads, it, norm)?;
+            let t = it as i32 + 1;
+            let (c1, c2) = (1.0 - 0.9f64.powi(t), 1.0 - 0.999f64.powi(t));
+            for k in 0..4 {
+                let g = 2.0 * expect_w[k];
+                mw[k] = 0.9 * mw[k] + 0.1 * g;
+                vw[k] = 0.999 * vw[k] + 0.001 * g * g;
+                expect_w[k] = expect_w[k] * (1.0 - 0.1 * 0.01) - 0.1 / c1 * mw[k] / (vw[k].sqrt() / c2.sqrt() + 1e-8);
+            }
+            for k in 0..2 {
+                mb[k] = 0.9 * mb[k] + 0.1;
+                vb[k] = 0.999 * vb[k] + 0.001;
+                expect_b[k] -= 0.1 / c1 * mb[k] / (vb[k].sqrt() / c2.sqrt() + 1e-8);
+            }
+        }
+        let got_w: Vec<f32> = w.as_tensor().flatten_all()?.to_vec1()?;
+        let got_b: Vec<f32> = b.as_tensor().to_vec1()?;
+        for (g, e) in got_w.iter().zip(&expect_w).chain(got_b.iter().zip(&expect_b)) {
+            assert!((*g as f64 - e).abs() < 1e-5, "{got_w:?} {got_b:?} vs {expect_w:?} {expect_b:?}");
+        }
+        Ok(())
+    }
+
+    #[test]
+    fn adamw_state_round_trips_and_kinds_do_not_mix() -> candle_core::Result<()> {
+        let dev = Device::Cpu;
+        let dir = std::env::temp_dir().join(format!("radfuse-adamw-{}", std::process::id()));
+        std::fs::create_dir_all(&dir)?;
+        let path = dir.join("opt.safetensors");
+        let adam = SolverConfig { optimizer: OptimizerKind::AdamW, warmup_iters: 0, ..Default::default() };
+        let run = |opt: &mut Optimizer, w: &Var, from: usize, to: usize| -> candle_core::Result<()> {
+            for it in from..to {
+                let grads = w.as_tensor().sqr()?.sum_all()?.backward()?;
+                let norm = opt.grad_norm(&grads)?;
+                opt.step(&grads, it, norm)?;
+            }
+            Ok(())
+        };
+        // Four steps in one go equal two, save, load into a fresh optimiser, two more.
+        let w1 = Var::from_slice(&[1.0f32, -2.0], 2, &dev)?;
+        let mut o1 = Optimizer::new(vec![("w".into(), w1.clone())], adam.clone(), 10);
+        run(&mut o1, &w1, 0, 4)?;
+        let w2 = Var::from_slice(&[1.0f32, -2.0], 2, &dev)?;
+        let mut o2 = Optimizer::new(vec![("w".into(), w2.clone())], adam.clone(), 10);
+        run(&mut o2, &w2, 0, 2)?;
+        o2.save(&path)?;
+        let mut o3 = Optimizer::new(vec![("w".into(), w2.clone())], adam, 10);
+        o3.load(&path, &dev)?;
+        run(&mut o3, &w2, 2, 4)?;
+        assert_eq!(w1.as_tensor().to_vec1::<f32>()?, w2.as_tensor().to_vec1::<f32>()?);
+        // AdamW state into an SGD optimiser is refused, with the file named.
+        let mut sgd = Optimizer::new(vec![("w".into(), w2.clone())], SolverConfig::default(), 10);
+        let err = sgd.load(&path, &dev).unwrap_err().to_string();
+        assert!(err.contains("opt.safetensors") && err.contains("sgd"), "{err}");
+        std::fs::remove_dir_all(&dir)?;
+        Ok(())
+    }
+
+    #[test]
     fn clipping_scales_the_global_norm() -> candle_core::Result<()> {
         let dev = Device::Cpu;
         let w = Var::from_slice(&[0.0f32, 0.0], 2, &dev)?;
@@ -291,7 +461,7 @@ mod tests {
             clip_grad_norm: Some(1.0),
             ..Default::default()
         };
-        let mut opt = Sgd::new(vec![("w".into(), w.clone())], cfg, 100);
+        let mut opt = Optimizer::new(vec![("w".into(), w.clone())], cfg, 100);
         // gradient (3, 4): norm 5, clipped to norm 1 -> step (-0.6, -0.8).
         let coeffs = Tensor::from_slice(&[3.0f32, 4.0], 2, &dev)?;
         let grads = (w.as_tensor() * &coeffs)?.sum_all()?.backward()?;

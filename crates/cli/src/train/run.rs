@@ -19,7 +19,7 @@ use serde_json::json;
 use super::checkpoint::{self, DataProvenance, TrainState};
 use super::config::TrainConfig;
 use super::loader::{Loader, LoaderConfig, derive_seed};
-use super::optim::Sgd;
+use super::optim::Optimizer;
 use crate::detector::Detector;
 use crate::evaluate;
 use crate::plot::{Chart, PALETTE, Series};
@@ -149,7 +149,7 @@ pub fn train(job: TrainJob) -> Result<TrainSummary> {
     let crop = cfg.data.crop.unwrap_or((grid.width as usize, grid.height as usize));
 
     let det = Detector::new(&cfg, state.seed, &job.device)?;
-    let mut opt = Sgd::new(det.trainable(), cfg.solver.clone(), cfg.run.iterations);
+    let mut opt = Optimizer::new(det.trainable(), cfg.solver.clone(), cfg.run.iterations);
     if let Some(dir) = &resume_from {
         let mut varmap = det.varmap.clone();
         varmap.load(dir.join("model.safetensors")).with_context(|| format!("loading {}", dir.display()))?;
