@@ -1,5 +1,6 @@
 //! `cargo xtask demo`: the README's main job on the embedded default dataset. Synthesises
-//! RADIATE sequences, prepares them, trains the tiny detector with mid fusion and radar only,
+//! RADIATE sequences, prepares them, trains the tiny detector (`xtask/demo.toml`: the `tiny`
+//! preset plus quarter turns) with mid fusion and radar only,
 //! evaluates both on the test split (fog included), runs detection on a raw test sequence and
 //! writes `target/demo/report.json` plus PNGs. Sized for 2 CPU cores in about 15 minutes.
 
@@ -17,7 +18,7 @@ struct Options {
 }
 
 fn parse(args: &[String]) -> Result<Options> {
-    let mut o = Options { iterations: 500, sequences: 8, frames: 30, fusion_only: false };
+    let mut o = Options { iterations: 2000, sequences: 8, frames: 30, fusion_only: false };
     let mut it = args.iter();
     while let Some(a) = it.next() {
         let mut value = |name: &str| -> Result<usize> {
@@ -61,12 +62,13 @@ pub fn run(args: &[String]) -> Result<()> {
         runs.push(("radar_only", "run-radar"));
     }
     let iterations = opts.iterations.to_string();
+    let config = crate::workspace_root().join("xtask").join("demo.toml").to_string_lossy().into_owned();
     let mut results = Vec::new();
     for (fusion, name) in &runs {
         let run = p(name);
         let t = Instant::now();
         crate::radfuse(&bin, &[
-            "train", "--data", &prepared, "--config", "tiny", "--fusion", fusion, "--out", &run, "--iterations",
+            "train", "--data", &prepared, "--config", &config, "--fusion", fusion, "--out", &run, "--iterations",
             &iterations, "--train-split", "good_and_bad_weather",
         ])?;
         let train_seconds = t.elapsed().as_secs_f64();

@@ -193,10 +193,35 @@ impl Affine {
 /// about the centre of a `width x height` image: a direction at angle `a`, `(cos a, -sin a)`,
 /// goes to `a + degrees`.
 fn rotate_about_centre(x: f64, y: f64, width: usize, height: usize, degrees: f64) -> (f64, f64) {
-    let (s, c) = degrees.to_radians().sin_cos();
-    let (mx, my) = (width as f64 / 2.0, height as f64 / 2.0);
-    let (dx, dy) = (x - mx, y - my);
-    (mx + dx * c + dy * s, my - dx * s + dy * c)
+    Rotation::new(degrees, width, height).apply(x, y)
+}
+
+/// A rotation about an image centre with its sine and cosine computed once (the per-pixel loop
+/// of [`apply`] would otherwise pay a `sin_cos` per pixel). Multiples of 90 degrees get exact
+/// 0 / +-1 coefficients, so quarter turns move pixel centres onto pixel centres.
+#[derive(Clone, Copy)]
+struct Rotation {
+    s: f64,
+    c: f64,
+    mx: f64,
+    my: f64,
+}
+
+impl Rotation {
+    fn new(degrees: f64, width: usize, height: usize) -> Self {
+        let quarter = degrees / 90.0;
+        let (s, c) = if quarter == quarter.round() {
+            [(0.0, 1.0), (1.0, 0.0), (0.0, -1.0), (-1.0, 0.0)][(quarter as i64).rem_euclid(4) as usize]
+        } else {
+            degrees.to_radians().sin_cos()
+        };
+        Self { s, c, mx: width as f64 / 2.0, my: height as f64 / 2.0 }
+    }
+
+    fn apply(&self, x: f64, y: f64) -> (f64, f64) {
+        let (dx, dy) = (x - self.mx, y - self.my);
+        (self.mx + dx * self.c + dy * self.s, self.my - dx * self.s + dy * self.c)
+    }
 }
 
 /// Angle wrapped to [-180, 180).
@@ -214,13 +239,16 @@ pub fn apply(sample: &Sample, out_w: usize, out_h: usize, t: &Affine) -> Sample 
     let n_bev = sample.bev.len() / plane.max(1);
     let mut bev = vec![0u8; n_bev * out_plane];
     let inv = 1.0 / t.scale;
+    let inverse = (t.rotate != 0.0).then(|| Rotation::new(-t.rotate, w, h));
     for v in 0..out_h {
         // Continuous source coordinates in the flipped, rotated frame.
         let ry = (v as f64 + 0.5 + t.oy) * inv;
         for u in 0..out_w {
             let rx = (u as f64 + 0.5 + t.ox) * inv;
-            let (fx, fy) =
-                if t.rotate != 0.0 { rotate_about_centre(rx, ry, w, h, -t.rotate) } else { (rx, ry) };
+            let (fx, fy) = match &inverse {
+                Some(r) => r.apply(rx, ry),
+                None => (rx, ry),
+            };
             // Undo the flips; pixel centres at +0.5.
             let sx_f = if t.hflip { w as f64 - fx } else { fx } - 0.5;
             let sy_f = if t.vflip { h as f64 - fy } else { fy } - 0.5;

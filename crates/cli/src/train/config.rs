@@ -19,7 +19,7 @@ use rpn_obb::head::HeadConfig;
 use serde::{Deserialize, Serialize};
 
 use super::augment::AugmentConfig;
-use super::optim::SolverConfig;
+use super::optim::{OptimizerKind, SolverConfig};
 
 /// Everything `radfuse train` needs besides paths. Saved as `RUN/config.toml`.
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
@@ -153,11 +153,12 @@ impl TrainConfig {
     }
 
     /// A CPU-sized run: the `tiny` backbone on full-resolution prepared frames (0.174 m/px, the
-    /// paper's grid), 512x512 training crops, evaluation on whole frames, a narrower box head
-    /// and fewer proposals, a short warm-up. Anchors 16, 32, 64 px: the middle three of the
+    /// paper's grid), batches of two 384x384 training crops, AdamW, evaluation on whole frames,
+    /// a narrower box head and fewer proposals, a short warm-up. Anchors 16, 32, 64 px: the middle three of the
     /// RADIATE baseline's 8..128, which span RADIATE's vehicles (car ~15x33 px, bus ~27x74 px).
     /// Measured on the real sample (overfit check, docs/TRAINING.md): full resolution reaches
-    /// AP50 0.61 in 400 iterations where 2x down-sampled frames reach 0.41.
+    /// AP50 0.61 in 400 iterations where 2x down-sampled frames reach 0.41 (adding anchors of
+    /// 8 px cost AP50 on the demo data: 0.346 against 0.384).
     pub fn tiny() -> Self {
         let mut cfg = Self::paper();
         cfg.backbone = FusionNetConfig::tiny();
@@ -167,11 +168,21 @@ impl TrainConfig {
         cfg.head.rpn.pre_nms_topk_test = 1000;
         cfg.head.rpn.post_nms_topk_test = 300;
         cfg.head.roi.fc_dim = 256;
-        cfg.solver = SolverConfig { warmup_iters: 100, steps: vec![1200], ..SolverConfig::default() };
+        // AdamW at 1e-3 instead of the paper's SGD: on the demo data, 500 iterations reach AP50
+        // 0.301 against SGD's 0.264 (docs/BENCHMARKS.md, session 3).
+        cfg.solver = SolverConfig {
+            optimizer: OptimizerKind::AdamW,
+            base_lr: 1e-3,
+            warmup_iters: 100,
+            steps: vec![1200],
+            ..SolverConfig::default()
+        };
         // Short CPU schedules fit better without flips and scale jitter: the real-sample overfit
         // check reaches AP50 0.89 without them, 0.82 with left-right flips only and 0.66 with
         // the paper's flips and scale; on the synthetic demo they made no measurable difference
-        // at 500 iterations (0.264 vs 0.275). docs/TRAINING.md, docs/BENCHMARKS.md.
+        // at 500 iterations (0.264 vs 0.275). Quarter turns are off here too (the real check
+        // drops to 0.64 with them) but on in `cargo xtask demo` (xtask/demo.toml), whose test
+        // split has crossing traffic. docs/TRAINING.md, docs/BENCHMARKS.md.
         cfg.augment = AugmentConfig {
             hflip_prob: 0.0,
             vflip_prob: 0.0,
@@ -180,7 +191,11 @@ impl TrainConfig {
             quarter_turn_prob: 0.0,
             crop_contains_object: true,
         };
-        cfg.data.crop = Some((512, 512));
+        // Batch 2 of 384x384 crops: 2.9x the iterations per second of batch 4 at 512x512, and a
+        // better AP50 per second of training (demo data: 0.314 in 238 s against 0.312 in 285 s;
+        // real overfit check: 0.938 in 96 s against 0.887 in 210 s).
+        cfg.data.batch_size = 2;
+        cfg.data.crop = Some((384, 384));
         cfg.run = RunConfig {
             iterations: 1500,
             checkpoint_period: 250,
@@ -308,6 +323,18 @@ mod tests {
         let err = TrainConfig::from_toml_str("preset = \"huge\"\n").unwrap_err();
         assert!(format!("{err:#}").contains("huge"), "{err:#}");
         assert!(TrainConfig::from_toml_str("[run]\nbogus = 1\n").is_err());
+    }
+
+    #[test]
+    fn the_demo_config_is_tiny_with_quarter_turns() {
+        // `cargo xtask demo` trains with this file; it must parse and differ from `tiny` only
+        // where it says.
+        let cfg = TrainConfig::from_toml_str(include_str!("../../../../xtask/demo.toml")).unwrap();
+        let mut want = TrainConfig::tiny();
+        want.augment.quarter_turn_prob = 0.5;
+        want.solver.steps = vec![1700];
+        want.run.eval_period = 0;
+        assert_eq!(cfg, want);
     }
 
     #[test]

@@ -170,21 +170,31 @@ pub struct StepStats {
 /// AdamW: PyTorch semantics (`m = b1 m + (1 - b1) g`, `v = b2 v + (1 - b2) g^2`,
 /// `w -= lr wd w + lr m_hat / (sqrt(v_hat) + eps)` with bias-corrected moments), decay on rank
 /// >= 2 parameters only.
+///
+/// The update runs on host vectors, one fused loop per parameter: as candle ops it took about
+/// ten tensor operations (each an allocation and a pass) per parameter, 22 ms of a 230 ms tiny
+/// training step on 2 cores.
 pub struct Optimizer {
     /// Trainable variables by name, in name order (deterministic iteration).
     params: Vec<(String, Var)>,
-    /// State buffers by key, created on first use: SGD `NAME` (momentum); AdamW `m.NAME`,
-    /// `v.NAME` (moments) and [`ADAM_STEPS`] (the number of updates taken, for bias correction).
-    state: HashMap<String, Tensor>,
+    /// State buffers by key, created on first use: SGD `NAME` (momentum); AdamW `m.NAME` and
+    /// `v.NAME` (moments). Each has its parameter's element count, row-major.
+    state: HashMap<String, Vec<f32>>,
     cfg: SolverConfig,
     /// The run's length (the cosine schedule's end).
     max_iter: usize,
-    /// AdamW updates taken so far (skipped non-finite steps do not count).
+    /// AdamW updates taken so far (skipped non-finite steps do not count); saved as
+    /// [`ADAM_STEPS`].
     adam_steps: u64,
 }
 
 /// State key of AdamW's update count.
 const ADAM_STEPS: &str = "__adamw_steps";
+
+/// A tensor's elements as a host vector (row-major).
+fn host(t: &Tensor) -> candle_core::Result<Vec<f32>> {
+    t.flatten_all()?.to_dtype(DType::F32)?.to_vec1::<f32>()
+}
 
 impl Optimizer {
     /// Optimises `params` (name, variable). Non-trainable entries (BatchNorm running statistics)
@@ -199,7 +209,7 @@ impl Optimizer {
         let mut sum = 0f64;
         for (_, var) in &self.params {
             if let Some(g) = grads.get(var.as_tensor()) {
-                sum += g.sqr()?.sum_all()?.to_dtype(DType::F64)?.to_scalar::<f64>()?;
+                sum += host(g)?.iter().map(|&x| (x as f64) * (x as f64)).sum::<f64>();
             }
         }
         Ok(sum.sqrt())
@@ -210,8 +220,8 @@ impl Optimizer {
     /// handled by the caller (the trainer skips such steps).
     pub fn step(&mut self, grads: &GradStore, iteration: usize, grad_norm: f64) -> candle_core::Result<StepStats> {
         let lr = self.cfg.lr_at(iteration, self.max_iter);
-        let clip_scale = match self.cfg.clip_grad_norm {
-            Some(max) if grad_norm > max => max / (grad_norm + 1e-6),
+        let clip = match self.cfg.clip_grad_norm {
+            Some(max) if grad_norm > max => (max / (grad_norm + 1e-6)) as f32,
             _ => 1.0,
         };
         if self.cfg.optimizer == OptimizerKind::AdamW {
@@ -219,65 +229,76 @@ impl Optimizer {
         }
         for (name, var) in &self.params {
             let Some(grad) = grads.get(var.as_tensor()) else { continue };
-            // Detached: a gradient can carry its graph (and with it the step's activations),
-            // which the state buffers would otherwise keep alive from step to step.
-            let grad = grad.detach();
-            let w = var.as_tensor().detach();
-            let g = if clip_scale != 1.0 { (grad * clip_scale)? } else { grad };
-            let decay = self.cfg.weight_decay != 0.0 && var.rank() >= 2;
+            let g = host(grad)?;
+            let mut w = host(var.as_tensor())?;
+            let n = w.len();
+            let wd = if var.rank() >= 2 { self.cfg.weight_decay as f32 } else { 0.0 };
+            let lr32 = lr as f32;
             match self.cfg.optimizer {
                 OptimizerKind::Sgd => {
-                    let g = if decay { (g + (&w * self.cfg.weight_decay)?)? } else { g };
-                    let v = match self.state.get(name) {
-                        Some(prev) if self.cfg.momentum != 0.0 => ((prev * self.cfg.momentum)? + g)?,
-                        _ => g,
-                    };
-                    var.set(&(w - (&v * lr)?)?)?;
-                    self.state.insert(name.clone(), v);
+                    let mu = self.cfg.momentum as f32;
+                    let fresh = mu == 0.0 || !self.state.contains_key(name);
+                    let v = self.state.entry(name.clone()).or_insert_with(|| vec![0.0; n]);
+                    for i in 0..n {
+                        let gi = g[i] * clip + wd * w[i];
+                        v[i] = if fresh { gi } else { mu * v[i] + gi };
+                        w[i] -= lr32 * v[i];
+                    }
                 }
                 OptimizerKind::AdamW => {
-                    let (b1, b2) = self.cfg.betas;
-                    let (mk, vk) = (format!("m.{name}"), format!("v.{name}"));
-                    let m = match self.state.get(&mk) {
-                        Some(prev) => ((prev * b1)? + (&g * (1.0 - b1))?)?,
-                        None => (&g * (1.0 - b1))?,
-                    };
-                    let g2 = g.sqr()?;
-                    let v = match self.state.get(&vk) {
-                        Some(prev) => ((prev * b2)? + (&g2 * (1.0 - b2))?)?,
-                        None => (&g2 * (1.0 - b2))?,
-                    };
+                    let (b1, b2) = (self.cfg.betas.0 as f32, self.cfg.betas.1 as f32);
                     let t = self.adam_steps as i32;
-                    let c1 = 1.0 - b1.powi(t);
-                    let c2 = 1.0 - b2.powi(t);
-                    // PyTorch: denom = sqrt(v) / sqrt(c2) + eps; w -= (lr / c1) m / denom.
-                    let denom = ((v.sqrt()? / c2.sqrt())? + self.cfg.eps)?;
-                    let update = ((&m / &denom)? * (lr / c1))?;
-                    let w = if decay { (&w * (1.0 - lr * self.cfg.weight_decay))? } else { w };
-                    var.set(&(w - update)?)?;
-                    self.state.insert(mk, m);
-                    self.state.insert(vk, v);
+                    let c1 = 1.0 - self.cfg.betas.0.powi(t);
+                    let sqrt_c2 = (1.0 - self.cfg.betas.1.powi(t)).sqrt() as f32;
+                    let step_size = (lr / c1) as f32;
+                    let eps = self.cfg.eps as f32;
+                    let decay = 1.0 - lr32 * wd;
+                    let mut m = self.state.remove(&format!("m.{name}")).unwrap_or_else(|| vec![0.0; n]);
+                    let mut v = self.state.remove(&format!("v.{name}")).unwrap_or_else(|| vec![0.0; n]);
+                    for i in 0..n {
+                        let gi = g[i] * clip;
+                        m[i] = b1 * m[i] + (1.0 - b1) * gi;
+                        v[i] = b2 * v[i] + (1.0 - b2) * gi * gi;
+                        // PyTorch: denom = sqrt(v) / sqrt(c2) + eps; w -= (lr / c1) m / denom.
+                        w[i] = w[i] * decay - step_size * m[i] / (v[i].sqrt() / sqrt_c2 + eps);
+                    }
+                    self.state.insert(format!("m.{name}"), m);
+                    self.state.insert(format!("v.{name}"), v);
                 }
             }
+            var.set(&Tensor::from_vec(w, var.shape(), var.device())?.to_dtype(var.dtype())?)?;
         }
         Ok(StepStats { grad_norm, lr })
     }
 
-    /// Saves the state buffers (and AdamW's update count) to a safetensors file.
+    /// The parameter a state key belongs to.
+    fn param_of(&self, key: &str) -> Option<&Var> {
+        let name = match self.cfg.optimizer {
+            OptimizerKind::Sgd => Some(key),
+            OptimizerKind::AdamW => key.strip_prefix("m.").or_else(|| key.strip_prefix("v.")),
+        }?;
+        self.params.iter().find(|(p, _)| p == name).map(|(_, v)| v)
+    }
+
+    /// Saves the state buffers (each in its parameter's shape) and AdamW's update count to a
+    /// safetensors file.
     pub fn save(&self, path: &Path) -> candle_core::Result<()> {
-        let mut state = self.state.clone();
-        if self.cfg.optimizer == OptimizerKind::AdamW {
-            let device = self.params.first().map_or(Device::Cpu, |(_, v)| v.device().clone());
-            state.insert(ADAM_STEPS.into(), Tensor::new(&[self.adam_steps as f64], &device)?);
+        let mut out = HashMap::new();
+        for (key, values) in &self.state {
+            let var = self.param_of(key).expect("state keys are created from parameter names");
+            out.insert(key.clone(), Tensor::from_slice(values, var.shape(), &Device::Cpu)?);
         }
-        candle_core::safetensors::save(&state, path)
+        if self.cfg.optimizer == OptimizerKind::AdamW {
+            out.insert(ADAM_STEPS.into(), Tensor::new(&[self.adam_steps as f64], &Device::Cpu)?);
+        }
+        candle_core::safetensors::save(&out, path)
     }
 
     /// Restores state saved by [`Optimizer::save`] with the same optimiser kind; keys that do
-    /// not belong to this optimiser's parameters are an error.
-    pub fn load(&mut self, path: &Path, device: &Device) -> candle_core::Result<()> {
-        let mut loaded = candle_core::safetensors::load(path, device)?;
-        self.adam_steps = match loaded.remove(ADAM_STEPS) {
+    /// not belong to this optimiser's parameters, or buffers of the wrong size, are an error.
+    pub fn load(&mut self, path: &Path, _device: &Device) -> candle_core::Result<()> {
+        let mut loaded = candle_core::safetensors::load(path, &Device::Cpu)?;
+        let adam_steps = match loaded.remove(ADAM_STEPS) {
             Some(t) if self.cfg.optimizer == OptimizerKind::AdamW => t.to_vec1::<f64>()?[0] as u64,
             Some(_) => candle_core::bail!("{}: AdamW state, but the config's optimizer is sgd", path.display()),
             None if self.cfg.optimizer == OptimizerKind::AdamW && !loaded.is_empty() => {
@@ -285,16 +306,23 @@ impl Optimizer {
             }
             None => 0,
         };
-        for key in loaded.keys() {
-            let name = match self.cfg.optimizer {
-                OptimizerKind::Sgd => Some(key.as_str()),
-                OptimizerKind::AdamW => key.strip_prefix("m.").or_else(|| key.strip_prefix("v.")),
-            };
-            if !name.is_some_and(|n| self.params.iter().any(|(p, _)| p == n)) {
+        let mut state = HashMap::new();
+        for (key, t) in loaded {
+            let Some(var) = self.param_of(&key) else {
                 candle_core::bail!("{}: optimiser state {key:?} for an unknown parameter", path.display());
+            };
+            if t.elem_count() != var.elem_count() {
+                candle_core::bail!(
+                    "{}: optimiser state {key:?} has {} values, its parameter {}",
+                    path.display(),
+                    t.elem_count(),
+                    var.elem_count()
+                );
             }
+            state.insert(key, host(&t)?);
         }
-        self.state = loaded;
+        self.state = state;
+        self.adam_steps = adam_steps;
         Ok(())
     }
 }

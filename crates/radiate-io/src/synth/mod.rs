@@ -238,7 +238,8 @@ pub struct SequencePlan {
 
 /// The repeating plan: any 6 consecutive entries from the start cover the six weather kinds and
 /// the three splits; the 8 cover city, junction, motorway and suburban scenes and straight,
-/// curved and crossing roads.
+/// curved and crossing roads. Two of the three test sequences are junctions, so two of the five
+/// training sequences are too (`rain_1`, `junction_1`): crossing traffic must be in training.
 const PLAN: [(&str, Weather, &str, Scenario, RoadKind); 8] = [
     (
         "city_1",
@@ -252,7 +253,7 @@ const PLAN: [(&str, Weather, &str, Scenario, RoadKind); 8] = [
         Weather::Rain,
         "train_good_and_bad_weather",
         Scenario::Suburban,
-        RoadKind::Straight,
+        RoadKind::Junction,
     ),
     (
         "fog_1",
