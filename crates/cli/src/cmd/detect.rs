@@ -114,6 +114,9 @@ pub fn run(args: Args) -> Result<()> {
                     format!("{n_gt} annotated objects (gt)"),
                     format!("model {}", dir.display()),
                 ],
+                // Detections are drawn in the car colour and ground truth in the pedestrian
+                // colour; the legend names them as such, not as those classes.
+                legend: Some(vec![("detection".into(), Class::Car), ("ground truth".into(), Class::Pedestrian)]),
             };
             let path = frames_dir.join(format!("{:06}.png", s.radar_frame));
             draw_scene(&scene, None).save_png(&path).with_context(|| format!("writing {}", path.display()))?;

@@ -100,6 +100,9 @@ pub struct Scene {
     pub boxes: Vec<SceneBox>,
     /// Caption lines for the legend panel.
     pub caption: Vec<String>,
+    /// Legend entries (label, the class whose colour those boxes carry) when the colours do not
+    /// mean RADIATE classes (e.g. detections against ground truth); `None` lists the classes.
+    pub legend: Option<Vec<(String, Class)>>,
 }
 
 /// One box of a [`Scene`].
@@ -191,6 +194,7 @@ pub fn load_sequence_scene(args: &Args) -> anyhow::Result<Scene> {
         points,
         boxes,
         caption,
+        legend: None,
     })
 }
 
@@ -302,15 +306,15 @@ fn draw_legend(canvas: &mut Canvas, scene: &Scene, x: i32) {
     y += 14;
     canvas.text(x, y, "boxes", white, 2);
     y += 24;
-    for class in Class::ALL {
+    let entries: Vec<(String, Class)> = match &scene.legend {
+        Some(entries) => entries.clone(),
+        None => Class::ALL.iter().map(|&c| (c.name().to_string(), c)).collect(),
+    };
+    for (name, class) in entries {
         let color = class_color(class);
         canvas.fill_rect(x, y + 2, 24, 10, color);
         let n = scene.boxes.iter().filter(|b| b.class == class).count();
-        let label = if n > 0 {
-            format!("{} ({n})", class.name())
-        } else {
-            class.name().to_string()
-        };
+        let label = if n > 0 { format!("{name} ({n})") } else { name };
         canvas.text(
             x + 32,
             y,
@@ -373,6 +377,7 @@ mod tests {
                 label: "7".into(),
             }],
             caption: vec!["test".into()],
+            legend: None,
         }
     }
 

@@ -168,6 +168,10 @@ impl TrainConfig {
         cfg.head.rpn.pre_nms_topk_test = 1000;
         cfg.head.rpn.post_nms_topk_test = 300;
         cfg.head.roi.fc_dim = 256;
+        // Up to half of the 128 sampled RoIs positive (detectron2's default and `paper`: a
+        // quarter): twice the box-regression signal per step, and localisation is what limits a
+        // short run. Demo data, 1500 iterations: AP50 0.412 against 0.381 (docs/BENCHMARKS.md).
+        cfg.head.roi.positive_fraction = 0.5;
         // AdamW at 1e-3 instead of the paper's SGD: on the demo data, 500 iterations reach AP50
         // 0.301 against SGD's 0.264 (docs/BENCHMARKS.md, session 3).
         cfg.solver = SolverConfig {
