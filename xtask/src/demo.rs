@@ -18,7 +18,7 @@ struct Options {
 }
 
 fn parse(args: &[String]) -> Result<Options> {
-    let mut o = Options { iterations: 2000, sequences: 8, frames: 30, fusion_only: false };
+    let mut o = Options { iterations: 2200, sequences: 8, frames: 30, fusion_only: false };
     let mut it = args.iter();
     while let Some(a) = it.next() {
         let mut value = |name: &str| -> Result<usize> {

@@ -85,6 +85,10 @@ pub struct RunConfig {
     /// At most this many frames in periodic evaluations (0 = all).
     #[serde(default)]
     pub eval_max_frames: usize,
+    /// Evaluate after the last iteration too (and mark `RUN/best` by it). Off for a caller that
+    /// runs `radfuse eval` on the whole split right after, as `cargo xtask demo` does.
+    #[serde(default = "yes")]
+    pub final_eval: bool,
     /// Write a metrics line every this many iterations.
     #[serde(default = "default_log_period")]
     pub log_period: usize,
@@ -145,6 +149,7 @@ impl TrainConfig {
                 checkpoint_period: 5000,
                 eval_period: 10_000,
                 eval_max_frames: 0,
+                final_eval: true,
                 log_period: 20,
                 max_consecutive_nonfinite: default_max_nonfinite(),
                 seed: 0,
@@ -205,6 +210,7 @@ impl TrainConfig {
             checkpoint_period: 250,
             eval_period: 500,
             eval_max_frames: 60,
+            final_eval: true,
             log_period: 10,
             max_consecutive_nonfinite: default_max_nonfinite(),
             seed: 0,
@@ -336,8 +342,10 @@ mod tests {
         let cfg = TrainConfig::from_toml_str(include_str!("../../../../xtask/demo.toml")).unwrap();
         let mut want = TrainConfig::tiny();
         want.augment.quarter_turn_prob = 0.5;
-        want.solver.steps = vec![1700];
         want.run.eval_period = 0;
+        want.run.final_eval = false;
+        want.run.iterations = 2200;
+        want.solver.steps = vec![1870];
         assert_eq!(cfg, want);
     }
 

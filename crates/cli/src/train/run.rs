@@ -241,7 +241,8 @@ pub fn train(job: TrainJob) -> Result<TrainSummary> {
         bar.set_position(state.iteration as u64);
         let at_end = state.iteration == total;
         let eval_now = !eval_frames.is_empty()
-            && (at_end || (cfg.run.eval_period > 0 && state.iteration % cfg.run.eval_period == 0));
+            && ((at_end && cfg.run.final_eval)
+                || (cfg.run.eval_period > 0 && state.iteration % cfg.run.eval_period == 0));
         if at_end || state.iteration % cfg.run.checkpoint_period == 0 || eval_now {
             if eval_now {
                 let inference = evaluate::infer(&det, &dataset, &eval_frames, cfg.data.batch_size)?;
