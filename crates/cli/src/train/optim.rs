@@ -188,6 +188,13 @@ pub struct Optimizer {
     adam_steps: u64,
 }
 
+/// Gradients on the host, in the optimiser's parameter order (`None`: no gradient).
+pub struct HostGradients {
+    values: Vec<Option<Vec<f32>>>,
+    /// Global L2 norm of all of them, before clipping.
+    pub norm: f64,
+}
+
 /// State key of AdamW's update count.
 const ADAM_STEPS: &str = "__adamw_steps";
 
@@ -204,21 +211,26 @@ impl Optimizer {
         Self { params, state: HashMap::new(), cfg, max_iter, adam_steps: 0 }
     }
 
-    /// Global L2 norm of the gradients of all parameters that have one.
-    pub fn grad_norm(&self, grads: &GradStore) -> candle_core::Result<f64> {
+    /// The gradients of all parameters that have one, pulled to the host once, with their
+    /// global L2 norm (for clipping, and for the caller's non-finite check).
+    pub fn gradients(&self, grads: &GradStore) -> candle_core::Result<HostGradients> {
+        let mut values = Vec::with_capacity(self.params.len());
         let mut sum = 0f64;
         for (_, var) in &self.params {
-            if let Some(g) = grads.get(var.as_tensor()) {
-                sum += host(g)?.iter().map(|&x| (x as f64) * (x as f64)).sum::<f64>();
+            let g = grads.get(var.as_tensor()).map(host).transpose()?;
+            if let Some(g) = &g {
+                sum += g.iter().map(|&x| (x as f64) * (x as f64)).sum::<f64>();
             }
+            values.push(g);
         }
-        Ok(sum.sqrt())
+        Ok(HostGradients { values, norm: sum.sqrt() })
     }
 
-    /// One step at `iteration` (which sets the LR through the schedule), given the gradients'
-    /// global norm from [`Optimizer::grad_norm`] (for clipping). A non-finite norm must be
-    /// handled by the caller (the trainer skips such steps).
-    pub fn step(&mut self, grads: &GradStore, iteration: usize, grad_norm: f64) -> candle_core::Result<StepStats> {
+    /// One step at `iteration` (which sets the LR through the schedule) with gradients from
+    /// [`Optimizer::gradients`]. A non-finite norm must be handled by the caller (the trainer
+    /// skips such steps).
+    pub fn step(&mut self, grads: HostGradients, iteration: usize) -> candle_core::Result<StepStats> {
+        let grad_norm = grads.norm;
         let lr = self.cfg.lr_at(iteration, self.max_iter);
         let clip = match self.cfg.clip_grad_norm {
             Some(max) if grad_norm > max => (max / (grad_norm + 1e-6)) as f32,
@@ -227,9 +239,8 @@ impl Optimizer {
         if self.cfg.optimizer == OptimizerKind::AdamW {
             self.adam_steps += 1;
         }
-        for (name, var) in &self.params {
-            let Some(grad) = grads.get(var.as_tensor()) else { continue };
-            let g = host(grad)?;
+        for ((name, var), g) in self.params.iter().zip(grads.values) {
+            let Some(g) = g else { continue };
             let mut w = host(var.as_tensor())?;
             let n = w.len();
             let wd = if var.rank() >= 2 { self.cfg.weight_decay as f32 } else { 0.0 };
@@ -296,7 +307,7 @@ impl Optimizer {
 
     /// Restores state saved by [`Optimizer::save`] with the same optimiser kind; keys that do
     /// not belong to this optimiser's parameters, or buffers of the wrong size, are an error.
-    pub fn load(&mut self, path: &Path, _device: &Device) -> candle_core::Result<()> {
+    pub fn load(&mut self, path: &Path) -> candle_core::Result<()> {
         let mut loaded = candle_core::safetensors::load(path, &Device::Cpu)?;
         let adam_steps = match loaded.remove(ADAM_STEPS) {
             Some(t) if self.cfg.optimizer == OptimizerKind::AdamW => t.to_vec1::<f64>()?[0] as u64,
@@ -372,8 +383,8 @@ mod tests {
             // loss = sum(w) + sum(b): gradient 1 everywhere.
             let loss = (w.as_tensor().sum_all()? + b.as_tensor().sum_all()?)?;
             let grads = loss.backward()?;
-            let norm = opt.grad_norm(&grads)?;
-            opt.step(&grads, it, norm)?;
+            let host = opt.gradients(&grads)?;
+            opt.step(host, it)?;
         }
         // w (decayed): g1 = 1 + 0.01 w0; v1 = g1; w1 = w0 - 0.1 v1.
         //             g2 = 1 + 0.01 w1; v2 = 0.5 v1 + g2; w2 = w1 - 0.1 v2.
@@ -418,8 +429,8 @@ mod tests {
         for it in 0..3 {
             let loss = (w.as_tensor().sqr()?.sum_all()? + b.as_tensor().sum_all()?)?;
             let grads = loss.backward()?;
-            let norm = opt.grad_norm(&grads)?;
-            opt.step(&grads, it, norm)?;
+            let host = opt.gradients(&grads)?;
+            opt.step(host, it)?;
             let t = it as i32 + 1;
             let (c1, c2) = (1.0 - 0.9f64.powi(t), 1.0 - 0.999f64.powi(t));
             for k in 0..4 {
@@ -452,8 +463,8 @@ mod tests {
         let run = |opt: &mut Optimizer, w: &Var, from: usize, to: usize| -> candle_core::Result<()> {
             for it in from..to {
                 let grads = w.as_tensor().sqr()?.sum_all()?.backward()?;
-                let norm = opt.grad_norm(&grads)?;
-                opt.step(&grads, it, norm)?;
+                let host = opt.gradients(&grads)?;
+                opt.step(host, it)?;
             }
             Ok(())
         };
@@ -466,12 +477,12 @@ mod tests {
         run(&mut o2, &w2, 0, 2)?;
         o2.save(&path)?;
         let mut o3 = Optimizer::new(vec![("w".into(), w2.clone())], adam, 10);
-        o3.load(&path, &dev)?;
+        o3.load(&path)?;
         run(&mut o3, &w2, 2, 4)?;
         assert_eq!(w1.as_tensor().to_vec1::<f32>()?, w2.as_tensor().to_vec1::<f32>()?);
         // AdamW state into an SGD optimiser is refused, with the file named.
         let mut sgd = Optimizer::new(vec![("w".into(), w2.clone())], SolverConfig::default(), 10);
-        let err = sgd.load(&path, &dev).unwrap_err().to_string();
+        let err = sgd.load(&path).unwrap_err().to_string();
         assert!(err.contains("opt.safetensors") && err.contains("sgd"), "{err}");
         std::fs::remove_dir_all(&dir)?;
         Ok(())
@@ -493,8 +504,8 @@ mod tests {
         // gradient (3, 4): norm 5, clipped to norm 1 -> step (-0.6, -0.8).
         let coeffs = Tensor::from_slice(&[3.0f32, 4.0], 2, &dev)?;
         let grads = (w.as_tensor() * &coeffs)?.sum_all()?.backward()?;
-        let norm = opt.grad_norm(&grads)?;
-        let stats = opt.step(&grads, 0, norm)?;
+        let host = opt.gradients(&grads)?;
+        let stats = opt.step(host, 0)?;
         assert!((stats.grad_norm - 5.0).abs() < 1e-9);
         let got: Vec<f32> = w.as_tensor().to_vec1()?;
         assert!((got[0] + 0.6).abs() < 1e-5 && (got[1] + 0.8).abs() < 1e-5, "{got:?}");

@@ -153,7 +153,7 @@ pub fn train(job: TrainJob) -> Result<TrainSummary> {
     if let Some(dir) = &resume_from {
         let mut varmap = det.varmap.clone();
         varmap.load(dir.join("model.safetensors")).with_context(|| format!("loading {}", dir.display()))?;
-        opt.load(&dir.join("optimizer.safetensors"), &job.device)?;
+        opt.load(&dir.join("optimizer.safetensors"))?;
     }
 
     let loader_cfg = LoaderConfig {
@@ -198,11 +198,11 @@ pub fn train(job: TrainJob) -> Result<TrainSummary> {
             skip_reason = Some(format!("non-finite loss {loss_value}"));
         } else {
             let grads = losses.total.backward()?;
-            let norm = opt.grad_norm(&grads)?;
-            if !norm.is_finite() {
-                skip_reason = Some(format!("non-finite gradient norm {norm}"));
+            let host = opt.gradients(&grads)?;
+            if !host.norm.is_finite() {
+                skip_reason = Some(format!("non-finite gradient norm {}", host.norm));
             } else {
-                step = Some(opt.step(&grads, it, norm)?);
+                step = Some(opt.step(host, it)?);
             }
         }
         state.iteration += 1;
