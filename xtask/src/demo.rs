@@ -11,14 +11,15 @@ use anyhow::{Context, Result, bail};
 
 /// Demo settings (flags: `--iterations N`, `--sequences N`, `--frames N`, `--fusion-only`).
 struct Options {
-    iterations: usize,
+    /// Overrides `xtask/demo.toml`'s `run.iterations` when given.
+    iterations: Option<usize>,
     sequences: usize,
     frames: usize,
     fusion_only: bool,
 }
 
 fn parse(args: &[String]) -> Result<Options> {
-    let mut o = Options { iterations: 2200, sequences: 8, frames: 30, fusion_only: false };
+    let mut o = Options { iterations: None, sequences: 8, frames: 30, fusion_only: false };
     let mut it = args.iter();
     while let Some(a) = it.next() {
         let mut value = |name: &str| -> Result<usize> {
@@ -26,7 +27,7 @@ fn parse(args: &[String]) -> Result<Options> {
             v.parse().with_context(|| format!("{name} {v:?}: expected a number"))
         };
         match a.as_str() {
-            "--iterations" => o.iterations = value("--iterations")?,
+            "--iterations" => o.iterations = Some(value("--iterations")?),
             "--sequences" => o.sequences = value("--sequences")?,
             "--frames" => o.frames = value("--frames")?,
             "--fusion-only" => o.fusion_only = true,
@@ -61,16 +62,20 @@ pub fn run(args: &[String]) -> Result<()> {
     if !opts.fusion_only {
         runs.push(("radar_only", "run-radar"));
     }
-    let iterations = opts.iterations.to_string();
     let config = crate::workspace_root().join("xtask").join("demo.toml").to_string_lossy().into_owned();
     let mut results = Vec::new();
     for (fusion, name) in &runs {
         let run = p(name);
         let t = Instant::now();
-        crate::radfuse(&bin, &[
-            "train", "--data", &prepared, "--config", &config, "--fusion", fusion, "--out", &run, "--iterations",
-            &iterations, "--train-split", "good_and_bad_weather",
-        ])?;
+        let mut train = vec![
+            "train", "--data", &prepared, "--config", &config, "--fusion", fusion, "--out", &run, "--train-split",
+            "good_and_bad_weather",
+        ];
+        let iterations = opts.iterations.map(|n| n.to_string());
+        if let Some(n) = &iterations {
+            train.extend(["--iterations", n.as_str()]);
+        }
+        crate::radfuse(&bin, &train)?;
         let train_seconds = t.elapsed().as_secs_f64();
         let eval_dir = p(&format!("eval-{fusion}"));
         crate::radfuse(&bin, &["eval", "--data", &prepared, "--split", "test", "--checkpoint", &run, "--out", &eval_dir])?;
@@ -86,7 +91,9 @@ pub fn run(args: &[String]) -> Result<()> {
     report.insert("ap50".into(), fusion_metrics["ap50"].clone());
     report.insert("stats".into(), fusion_metrics["stats"].clone());
     report.insert("training_seconds".into(), serde_json::json!(fusion_seconds));
-    report.insert("iterations".into(), serde_json::json!(opts.iterations));
+    // The length the runs resolved (demo.toml or --iterations), from the training summary.
+    let iterations = read_json(&Path::new(&p("run-fusion")).join("summary.json"))?["iterations"].clone();
+    report.insert("iterations".into(), iterations.clone());
     report.insert("fusion".into(), serde_json::json!("mid"));
     let mut modes = serde_json::Map::new();
     for (fusion, secs, m) in &results {
@@ -100,7 +107,7 @@ pub fn run(args: &[String]) -> Result<()> {
     let report = serde_json::Value::Object(report);
     std::fs::write(out.join("report.json"), serde_json::to_vec_pretty(&report)?)?;
 
-    println!("\nradfuse demo: tiny detector, {} iterations, synthetic RADIATE test split (rotated COCO)", opts.iterations);
+    println!("\nradfuse demo: tiny detector, {iterations} iterations, synthetic RADIATE test split (rotated COCO)");
     println!("{:<12} {:>8} {:>8} {:>10} {:>10}", "fusion", "AP", "AP50", "fog AP50", "train s");
     for (fusion, secs, m) in &results {
         let fog = m["per_weather"]["fog"]["ap50"].as_f64().map_or("-".to_string(), |v| format!("{v:.4}"));
