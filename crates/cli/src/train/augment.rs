@@ -1,6 +1,7 @@
 //! Training augmentation on prepared frames: random flips with box transforms, random scale and
 //! random crop (the paper's augmentation), plus optional random rotations about the image
-//! centre (quarter turns, or any angle in a range), applied jointly to the radar plane, the BEV planes and the oriented boxes.
+//! centre (quarter turns, or any angle in a range), applied jointly to the radar plane, the BEV
+//! planes and the oriented boxes.
 
 use coco_eval::obb::Obb;
 use rand::Rng;
@@ -84,8 +85,8 @@ pub struct Sample {
 }
 
 /// Draws an augmentation and applies it, producing an `out_w x out_h` sample: flip, rotate
-/// about the image centre, scale by `s`, then a random crop (zero padding where the scaled image is smaller). Boxes whose centre
-/// leaves the crop are dropped.
+/// about the image centre, scale by `s`, then a random crop (zero padding where the scaled
+/// image is smaller). Boxes whose centre leaves the crop are dropped.
 pub fn augment<R: Rng>(
     sample: &Sample,
     out_w: usize,

@@ -159,8 +159,8 @@ impl TrainConfig {
 
     /// A CPU-sized run: the `tiny` backbone on full-resolution prepared frames (0.174 m/px, the
     /// paper's grid), batches of two 384x384 training crops, AdamW, evaluation on whole frames,
-    /// a narrower box head and fewer proposals, a short warm-up. Anchors 16, 32, 64 px: the middle three of the
-    /// RADIATE baseline's 8..128, which span RADIATE's vehicles (car ~15x33 px, bus ~27x74 px).
+    /// a narrower box head and fewer proposals, a short warm-up. Anchors 16, 32, 64 px: the
+    /// middle three of the RADIATE baseline's 8..128, which span RADIATE's vehicles (car ~15x33 px, bus ~27x74 px).
     /// Measured on the real sample (overfit check, docs/TRAINING.md): full resolution reaches
     /// AP50 0.61 in 400 iterations where 2x down-sampled frames reach 0.41 (adding anchors of
     /// 8 px cost AP50 on the demo data: 0.346 against 0.384).
