@@ -1,6 +1,6 @@
 //! `radfuse train` end to end on a small synthetic dataset: a run of 2N iterations and a run of
 //! N iterations resumed for N more end with byte-identical weights; eval and detect read the
-//! checkpoints.
+//! checkpoints; training on a clean set plus its foggy copy draws from both.
 
 use std::path::Path;
 use std::process::Command;
@@ -109,4 +109,54 @@ fn resume_is_exact_and_checkpoints_serve_eval_and_detect() {
         serde_json::from_slice(&std::fs::read(root.join("det/detections_radiate.json")).unwrap()).unwrap();
     assert_eq!(det["frames"].as_array().unwrap().len(), 3);
     assert!(root.join("det/frames/000001.png").is_file());
+}
+
+#[test]
+fn training_draws_from_every_data_and_rejects_a_mismatched_one() {
+    let tmp = tempfile::tempdir().unwrap();
+    let root = tmp.path();
+    let p = |s: &str| root.join(s).to_string_lossy().into_owned();
+    radfuse(&["synth", "--out", &p("raw"), "--sequences", "3", "--frames", "3", "--synced-lidar-only"]);
+    radfuse(&["prepare", "--radiate", &p("raw"), "--out", &p("clean"), "--downsample", "4"]);
+    // A foggy copy of the training sequences, the way `cargo xtask demo` makes one.
+    std::fs::write(
+        root.join("fog.toml"),
+        "splits = [\"train_good_weather\", \"train_good_and_bad_weather\"]\n[fog]\nbeta_range = [0.005, 0.08]\nseed = 1\n",
+    )
+    .unwrap();
+    radfuse(&["prepare", "--radiate", &p("raw"), "--out", &p("foggy"), "--downsample", "4", "--config", &p("fog.toml")]);
+    let clean = radiate_io::prepared::PreparedDataset::open(&root.join("clean")).unwrap();
+    let foggy = radiate_io::prepared::PreparedDataset::open(&root.join("foggy")).unwrap();
+    assert!(foggy.frames().all(|v| v.meta.split != "test"), "splits limits the copy to training sequences");
+    let mut bev_differs = false;
+    for f in foggy.frames() {
+        let c = clean.frames().find(|c| c.meta.sequence == f.meta.sequence && c.meta.radar_frame == f.meta.radar_frame).unwrap();
+        assert_eq!(c.radar, f.radar, "fog changes the Lidar only");
+        bev_differs |= c.bev != f.bev;
+    }
+    assert!(bev_differs, "the foggy copy's BEV equals the clean one");
+    let train = |d: &radiate_io::prepared::PreparedDataset| {
+        d.frames().filter(|v| v.meta.split == "train_good_weather" && !v.meta.objects.is_empty()).count()
+    };
+    let (a, b) = (train(&clean), train(&foggy));
+    assert!(a > 0 && a == b, "{a} clean and {b} foggy training frames");
+
+    std::fs::write(root.join("micro.toml"), MICRO).unwrap();
+    let cfg = p("micro.toml");
+    let run = p("both");
+    radfuse(&[
+        "train", "--data", &p("clean"), "--data", &p("foggy"), "--config", &cfg, "--train-split", "good_weather", "--out",
+        &run, "--iterations", "2", "--quiet",
+    ]);
+    let summary: serde_json::Value = serde_json::from_slice(&std::fs::read(root.join("both/summary.json")).unwrap()).unwrap();
+    assert_eq!(summary["train_frames"], a + b);
+
+    // A second --data on another grid is refused, naming it.
+    radfuse(&["prepare", "--radiate", &p("raw"), "--out", &p("coarse"), "--downsample", "8"]);
+    let out = Command::new(env!("CARGO_BIN_EXE_radfuse"))
+        .args(["train", "--data", &p("clean"), "--data", &p("coarse"), "--config", &cfg, "--out", &p("bad"), "--quiet"])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && err.contains("coarse") && err.contains("grid"), "{err}");
 }

@@ -66,7 +66,8 @@ pub struct PrepareConfig {
     pub downsample: u32,
     /// Optional crop of the (down-sampled) image.
     pub crop: Option<CropConfig>,
-    /// Optional fog simulation of every Lidar scan (a foggy copy of an evaluation set).
+    /// Optional fog simulation of every Lidar scan: a foggy copy of an evaluation set (one
+    /// beta), or of a training set (`beta_range`, for MVDNet's fog augmentation).
     pub fog: Option<FogSection>,
     /// Prepare only sequences whose meta.json `set` is listed (empty: all). Not part of the
     /// config hash: it selects sequences, it does not change them.
@@ -129,12 +130,18 @@ pub struct CropConfig {
     pub row0: Option<u32>,
 }
 
-/// `[fog]`: fog every scan at one beta, seeded per frame (seed, sequence, radar frame).
+/// `[fog]`: fog every scan, seeded per frame (seed, sequence, radar frame).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct FogSection {
     /// Extinction coefficient, 1/m (MVDNet's evaluation: 0.05).
     pub beta: f32,
+    /// Instead of `beta`: draw each frame's beta uniformly from `[min, max]` with the frame's
+    /// seed. `[0.005, 0.08]` is MVDNet's training range (`FogConfig::train_beta_min/max`);
+    /// training on a clean set plus such a copy (`radfuse train --data CLEAN --data FOGGY`) fogs
+    /// half the samples, MVDNet's `train_probability` 0.5.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub beta_range: Option<[f32; 2]>,
     /// Master seed.
     pub seed: u64,
     /// Model constants (MVDNet / SeeingThroughFog defaults).
@@ -146,9 +153,20 @@ impl Default for FogSection {
         let model = FogConfig::default();
         Self {
             beta: model.eval_beta,
+            beta_range: None,
             seed: 0,
             model,
         }
+    }
+}
+
+/// The beta of one frame: `fog.beta`, or a uniform draw from `fog.beta_range` (the first draw
+/// of the frame's fog RNG, which then goes on to the simulation).
+pub fn fog_beta(fog: &FogSection, rng: &mut lidar_bev::FogRng) -> f32 {
+    use rand::Rng as _;
+    match fog.beta_range {
+        Some([lo, hi]) => lo + rng.random::<f32>() * (hi - lo),
+        None => fog.beta,
     }
 }
 
@@ -286,6 +304,18 @@ impl Plan {
             return Err(bad(format!(
                 "[bev] gives a {w}x{h} image; prepare needs the {CARTESIAN_SIZE}x{CARTESIAN_SIZE} radar grid"
             )));
+        }
+        if let Some(fog) = &config.fog {
+            if !(fog.beta.is_finite() && fog.beta >= 0.0) {
+                return Err(bad(format!("[fog] beta = {}: expected a finite value >= 0 (1/m)", fog.beta)));
+            }
+            if let Some([lo, hi]) = fog.beta_range {
+                if !(lo.is_finite() && hi.is_finite() && 0.0 <= lo && lo <= hi) {
+                    return Err(bad(format!(
+                        "[fog] beta_range = [{lo}, {hi}]: expected 0 <= min <= max, finite (1/m)"
+                    )));
+                }
+            }
         }
         if config.sync.max_lidar_gap_s.is_nan() || config.sync.max_lidar_gap_s < 0.0 {
             return Err(bad(format!(
@@ -637,7 +667,9 @@ pub(crate) fn prepare_frame(
     let mut points = to_bev_points(&points);
     if let Some(fog) = &plan.config.fog {
         let seed = fog.seed ^ prepared::fnv1a64(format!("{name}/{}", s.radar_frame).as_bytes());
-        points = simulate_fog(&points, fog.beta, &fog.model, &mut fog_rng(seed));
+        let mut rng = fog_rng(seed);
+        let beta = fog_beta(fog, &mut rng);
+        points = simulate_fog(&points, beta, &fog.model, &mut rng);
     }
     let grid = &plan.grid;
     let n = grid.plane_len();
@@ -702,6 +734,28 @@ mod tests {
             (config.class_map, config.downsample, config.crop, config.fog),
             (ClassMap::Vehicle, 1, None, None)
         );
+    }
+
+    #[test]
+    fn fog_beta_range_draws_per_frame_within_the_range_and_is_checked() {
+        let config = parse_config("[fog]\nseed = 3\nbeta_range = [0.005, 0.08]\n").unwrap();
+        let fog = config.fog.clone().unwrap();
+        assert_eq!(fog.beta_range, Some([0.005, 0.08]));
+        let betas: Vec<f32> = (0..200).map(|k| fog_beta(&fog, &mut fog_rng(k))).collect();
+        assert!(betas.iter().all(|b| (0.005..=0.08).contains(b)), "{betas:?}");
+        let (lo, hi) = betas.iter().fold((f32::MAX, f32::MIN), |(l, h), &b| (l.min(b), h.max(b)));
+        assert!(lo < 0.015 && hi > 0.07, "200 draws should span the range: {lo}..{hi}");
+        assert_eq!(fog_beta(&fog, &mut fog_rng(9)), fog_beta(&fog, &mut fog_rng(9)));
+        // A fixed beta draws nothing, so fixed-beta copies are what they were before beta_range.
+        let fixed = FogSection { seed: 3, ..FogSection::default() };
+        let mut rng = fog_rng(5);
+        assert_eq!(fog_beta(&fixed, &mut rng), 0.05);
+        assert_eq!(rand::Rng::random::<u64>(&mut rng), rand::Rng::random::<u64>(&mut fog_rng(5)));
+        for bad in ["[0.08, 0.005]", "[-0.01, 0.05]", "[0.0, nan]"] {
+            let config = parse_config(&format!("[fog]\nbeta_range = {bad}\n")).unwrap();
+            let err = Plan::new(&config).err().expect(bad).to_string();
+            assert!(err.contains("beta_range"), "{bad}: {err}");
+        }
     }
 
     #[test]

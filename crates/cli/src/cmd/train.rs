@@ -12,9 +12,11 @@ use crate::train::run::{TrainJob, train};
 /// Train the fusion detector on a prepared dataset (`radfuse prepare`).
 #[derive(clap::Args, Debug)]
 pub struct Args {
-    /// Prepared dataset folder.
-    #[arg(long)]
-    pub data: PathBuf,
+    /// Prepared dataset folder. Repeat it to train on several (e.g. a clean set and its foggy
+    /// copy from `radfuse prepare` with `[fog] beta_range`): training draws from the train split
+    /// of each; evaluation uses the first one's. All must share grid and class map.
+    #[arg(long, required = true)]
+    pub data: Vec<PathBuf>,
     /// Training config: the preset `paper` or `tiny`, or a TOML file (which may start from a
     /// preset with `preset = "tiny"`).
     #[arg(long, default_value = "tiny")]

@@ -1,5 +1,6 @@
-//! Background batch loading from a memory-mapped prepared dataset: epoch shuffles, augmentation
-//! and batching on worker threads, delivered in iteration order.
+//! Background batch loading from memory-mapped prepared datasets (one or several, e.g. a clean
+//! set and its foggy copy): epoch shuffles, augmentation and batching on worker threads,
+//! delivered in iteration order.
 //!
 //! Everything random about iteration `i` (which frames, which flips, scale and crop) is derived
 //! from `(seed, i)` alone, so a resumed run sees exactly the batches an uninterrupted one would,
@@ -31,8 +32,24 @@ pub struct Batch {
     pub bev: Vec<u8>,
     /// Boxes and classes per image.
     pub targets: Vec<(Vec<Obb>, Vec<u32>)>,
-    /// Flat dataset indices of the frames.
-    pub frames: Vec<usize>,
+    /// The frames it was built from.
+    pub frames: Vec<FrameRef>,
+}
+
+/// One training frame: dataset `set` (the position of its `--data`) and its flat index there.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
+pub struct FrameRef {
+    pub set: usize,
+    pub index: usize,
+}
+
+impl FrameRef {
+    /// `sequence/radar_frame` of this frame, prefixed with `#set:` when it is not the first set.
+    pub fn name(&self, datasets: &[Arc<PreparedDataset>]) -> String {
+        let meta = datasets[self.set].frame(self.index).meta;
+        let prefix = if self.set == 0 { String::new() } else { format!("#{}:", self.set) };
+        format!("{prefix}{}/{:06}", meta.sequence, meta.radar_frame)
+    }
 }
 
 /// Settings of a [`Loader`].
@@ -70,10 +87,11 @@ pub fn derive_seed(seed: u64, tag: u64, index: u64) -> u64 {
 const TAG_EPOCH: u64 = 1;
 const TAG_AUGMENT: u64 = 2;
 
-/// Builds the batch of `iteration` (used by the workers, and directly by tests).
-pub fn make_batch(dataset: &PreparedDataset, frames: &[usize], cfg: &LoaderConfig, iteration: usize) -> Batch {
+/// Builds the batch of `iteration` (used by the workers, and directly by tests). Every dataset
+/// shares one grid (checked by the caller).
+pub fn make_batch(datasets: &[Arc<PreparedDataset>], frames: &[FrameRef], cfg: &LoaderConfig, iteration: usize) -> Batch {
     let (cw, ch) = cfg.crop;
-    let grid = dataset.grid();
+    let grid = datasets[0].grid();
     let (w, h) = (grid.width as usize, grid.height as usize);
     let b = cfg.batch_size;
     let mut batch = Batch {
@@ -87,7 +105,7 @@ pub fn make_batch(dataset: &PreparedDataset, frames: &[usize], cfg: &LoaderConfi
     };
     let mut rng = ChaCha8Rng::seed_from_u64(derive_seed(cfg.seed, TAG_AUGMENT, iteration as u64));
     // Epoch `e` visits `frames` in an order shuffled by (seed, e); cache the current epoch's.
-    let mut cached: Option<(usize, Vec<usize>)> = None;
+    let mut cached: Option<(usize, Vec<FrameRef>)> = None;
     for k in 0..b {
         let pos = iteration * b + k;
         let epoch = pos / frames.len();
@@ -96,15 +114,15 @@ pub fn make_batch(dataset: &PreparedDataset, frames: &[usize], cfg: &LoaderConfi
             order.shuffle(&mut ChaCha8Rng::seed_from_u64(derive_seed(cfg.seed, TAG_EPOCH, epoch as u64)));
             cached = Some((epoch, order));
         }
-        let index = cached.as_ref().map(|c| c.1[pos % frames.len()]).unwrap_or_default();
-        let view = dataset.frame(index);
+        let frame = cached.as_ref().map_or(frames[0], |c| c.1[pos % frames.len()]);
+        let view = datasets[frame.set].frame(frame.index);
         let (boxes, classes) = frame_targets(view.meta);
         let sample = Sample { width: w, height: h, radar: view.radar.to_vec(), bev: view.bev.to_vec(), boxes, classes };
         let out = augment(&sample, cw, ch, &cfg.augment, &mut rng);
         batch.radar.extend_from_slice(&out.radar);
         batch.bev.extend_from_slice(&out.bev);
         batch.targets.push((out.boxes, out.classes));
-        batch.frames.push(index);
+        batch.frames.push(frame);
     }
     batch
 }
@@ -121,9 +139,9 @@ pub fn frame_targets(meta: &radiate_io::prepared::FrameMeta) -> (Vec<Obb>, Vec<u
 }
 
 impl Loader {
-    /// Starts `cfg.workers` threads producing batches for iterations `start..`. `frames` are
-    /// flat dataset indices (not empty).
-    pub fn start(dataset: Arc<PreparedDataset>, frames: Vec<usize>, cfg: LoaderConfig, start: usize) -> Self {
+    /// Starts `cfg.workers` threads producing batches for iterations `start..`. `frames` (not
+    /// empty) point into `datasets`, which share one grid.
+    pub fn start(datasets: Arc<[Arc<PreparedDataset>]>, frames: Vec<FrameRef>, cfg: LoaderConfig, start: usize) -> Self {
         assert!(!frames.is_empty(), "Loader::start needs at least one frame");
         let workers = cfg.workers.max(1);
         let frames = Arc::new(frames);
@@ -131,13 +149,13 @@ impl Loader {
         let mut handles = Vec::with_capacity(workers);
         for k in 0..workers {
             let (tx, rx): (SyncSender<Batch>, Receiver<Batch>) = sync_channel(2);
-            let dataset = Arc::clone(&dataset);
+            let datasets = Arc::clone(&datasets);
             let frames = Arc::clone(&frames);
             let cfg = cfg.clone();
             handles.push(std::thread::spawn(move || {
                 let mut it = start + k;
                 loop {
-                    let batch = make_batch(&dataset, &frames, &cfg, it);
+                    let batch = make_batch(&datasets, &frames, &cfg, it);
                     if tx.send(batch).is_err() {
                         return;
                     }

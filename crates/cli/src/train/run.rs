@@ -1,5 +1,6 @@
 //! The training loop behind `radfuse train`: batches from the loader, losses, non-finite step
-//! handling, SGD, checkpoints, periodic evaluation, the JSONL metrics log and the PNG plot.
+//! handling, the optimiser step, checkpoints, periodic evaluation, the JSONL metrics log and the
+//! PNG plot.
 
 use std::fs::{self, OpenOptions};
 use std::io::Write;
@@ -18,7 +19,7 @@ use serde_json::json;
 
 use super::checkpoint::{self, DataProvenance, TrainState};
 use super::config::TrainConfig;
-use super::loader::{Loader, LoaderConfig, derive_seed};
+use super::loader::{FrameRef, Loader, LoaderConfig, derive_seed};
 use super::optim::Optimizer;
 use crate::detector::Detector;
 use crate::evaluate;
@@ -26,8 +27,9 @@ use crate::plot::{Chart, PALETTE, Series};
 
 /// What to train, as the command line resolved it.
 pub struct TrainJob {
-    /// Prepared dataset folder.
-    pub data: PathBuf,
+    /// Prepared dataset folders (at least one). Training draws from the train split of every
+    /// one; evaluation uses the first one's eval split. They must share grid and classes.
+    pub data: Vec<PathBuf>,
     /// Resolved config (ignored on resume: the run's saved config is used).
     pub config: TrainConfig,
     /// Run folder.
@@ -97,7 +99,25 @@ pub fn subsample(frames: &[usize], max: usize) -> Vec<usize> {
 /// Trains (or resumes) a run.
 pub fn train(job: TrainJob) -> Result<TrainSummary> {
     fs::create_dir_all(&job.out).with_context(|| format!("creating {}", job.out.display()))?;
-    let dataset = Arc::new(PreparedDataset::open(&job.data).map_err(crate::cmd::BadInput::wrap)?);
+    if job.data.is_empty() {
+        bail!("no prepared dataset given");
+    }
+    let mut datasets = Vec::with_capacity(job.data.len());
+    for dir in &job.data {
+        datasets.push(Arc::new(PreparedDataset::open(dir).map_err(crate::cmd::BadInput::wrap)?));
+    }
+    let dataset = Arc::clone(&datasets[0]);
+    for (dir, other) in job.data.iter().zip(&datasets).skip(1) {
+        if other.grid() != dataset.grid() || other.classes() != dataset.classes() {
+            return Err(crate::cmd::BadInput::from_anyhow(anyhow::anyhow!(
+                "{}: grid or classes {:?} differ from the first --data {} ({:?}); every --data must be prepared with the same grid and class map",
+                dir.display(),
+                other.classes(),
+                job.data[0].display(),
+                dataset.classes()
+            )));
+        }
+    }
     let provenance = DataProvenance {
         grid: dataset.grid().clone(),
         classes: dataset.classes().to_vec(),
@@ -131,18 +151,22 @@ pub fn train(job: TrainJob) -> Result<TrainSummary> {
     checkpoint::write_atomic(&job.out.join("config.toml"), state.config_toml.as_bytes())?;
 
     if state.data.grid != provenance.grid || state.data.classes != provenance.classes {
-        bail!("{}: grid or classes differ from the data this run was trained on", job.data.display());
+        bail!("{}: grid or classes differ from the data this run was trained on", job.data[0].display());
     }
     let classes = dataset.classes().len();
     if cfg.head.roi.num_classes != classes {
         bail!(
             "head.roi.num_classes = {} but {} has {classes} classes {:?}; set head.roi.num_classes",
             cfg.head.roi.num_classes,
-            job.data.display(),
+            job.data[0].display(),
             dataset.classes()
         );
     }
-    let train_frames = split_frames(&dataset, &cfg.data.train_split, cfg.data.drop_empty_train)?;
+    let mut train_frames = Vec::new();
+    for (set, ds) in datasets.iter().enumerate() {
+        let frames = split_frames(ds, &cfg.data.train_split, cfg.data.drop_empty_train)?;
+        train_frames.extend(frames.into_iter().map(|index| FrameRef { set, index }));
+    }
     let eval_all = split_frames(&dataset, &cfg.data.eval_split, cfg.data.drop_empty_eval).ok();
     let eval_frames = eval_all.map(|f| subsample(&f, cfg.run.eval_max_frames)).unwrap_or_default();
     let grid = dataset.grid();
@@ -164,7 +188,9 @@ pub fn train(job: TrainJob) -> Result<TrainSummary> {
         workers: cfg.data.workers,
     };
     let start_iteration = state.iteration;
-    let mut loader = Loader::start(Arc::clone(&dataset), train_frames.clone(), loader_cfg, start_iteration);
+    let datasets: Arc<[Arc<PreparedDataset>]> = datasets.into();
+    let train_count = train_frames.len();
+    let mut loader = Loader::start(Arc::clone(&datasets), train_frames, loader_cfg, start_iteration);
     let mut log = OpenOptions::new()
         .create(true)
         .append(true)
@@ -209,8 +235,9 @@ pub fn train(job: TrainJob) -> Result<TrainSummary> {
         if let Some(reason) = skip_reason {
             state.skipped_steps += 1;
             consecutive_bad += 1;
-            writeln!(log, "{}", json!({ "iteration": it, "skipped": reason, "frames": batch.frames }))?;
-            bar.println(format!("iteration {it}: step skipped: {reason} (frames {:?})", batch.frames));
+            let names: Vec<String> = batch.frames.iter().map(|f| f.name(&datasets)).collect();
+            writeln!(log, "{}", json!({ "iteration": it, "skipped": reason, "frames": names }))?;
+            bar.println(format!("iteration {it}: step skipped: {reason} (frames {})", names.join(", ")));
             if consecutive_bad >= cfg.run.max_consecutive_nonfinite {
                 bail!("{consecutive_bad} non-finite steps in a row (last at iteration {it}: {reason}); stopping");
             }
@@ -277,7 +304,7 @@ pub fn train(job: TrainJob) -> Result<TrainSummary> {
         final_ap50,
         best_ap50: state.best_ap50,
         best_iteration: state.best_iteration,
-        train_frames: train_frames.len(),
+        train_frames: train_count,
         eval_frames: eval_frames.len(),
         last_checkpoint,
     })
