@@ -3,6 +3,8 @@
 //! centre (quarter turns, or any angle in a range), applied jointly to the radar plane, the BEV
 //! planes and the oriented boxes.
 
+use std::borrow::Cow;
+
 use coco_eval::obb::Obb;
 use rand::Rng;
 use serde::{Deserialize, Serialize};
@@ -68,16 +70,18 @@ impl Default for AugmentConfig {
 }
 
 /// A frame in training form: one radar plane and the BEV planes, channel-planar, with its boxes.
+/// The planes are borrowed from the memory-mapped prepared set on the way in and owned on the
+/// way out.
 #[derive(Clone, Debug)]
-pub struct Sample {
+pub struct Sample<'a> {
     /// Image width in pixels.
     pub width: usize,
     /// Image height in pixels.
     pub height: usize,
     /// Radar plane, (H, W) u8.
-    pub radar: Vec<u8>,
+    pub radar: Cow<'a, [u8]>,
     /// BEV planes, (3, H, W) u8 (occupancy, height, intensity); empty for radar-only data.
-    pub bev: Vec<u8>,
+    pub bev: Cow<'a, [u8]>,
     /// Oriented boxes in this sample's pixels.
     pub boxes: Vec<Obb>,
     /// Class index of each box.
@@ -86,14 +90,16 @@ pub struct Sample {
 
 /// Draws an augmentation and applies it, producing an `out_w x out_h` sample: flip, rotate
 /// about the image centre, scale by `s`, then a random crop (zero padding where the scaled
-/// image is smaller). Boxes whose centre leaves the crop are dropped.
+/// image is smaller). Boxes whose centre leaves the crop are dropped. Without scaling the crop
+/// offsets are whole pixels (detectron2's `RandomCrop` draws integers), so flips, quarter turns
+/// and crops copy pixels exactly, as the test images are seen, with no resampling blur.
 pub fn augment<R: Rng>(
-    sample: &Sample,
+    sample: &Sample<'_>,
     out_w: usize,
     out_h: usize,
     cfg: &AugmentConfig,
     rng: &mut R,
-) -> Sample {
+) -> Sample<'static> {
     let hflip = rng.random_bool(cfg.hflip_prob.clamp(0.0, 1.0));
     let vflip = rng.random_bool(cfg.vflip_prob.clamp(0.0, 1.0));
     let (lo, hi) = cfg.scale_range;
@@ -107,11 +113,13 @@ pub fn augment<R: Rng>(
     let scaled_h = sample.height as f64 * scale;
     let max_ox = (scaled_w - out_w as f64).max(0.0);
     let max_oy = (scaled_h - out_h as f64).max(0.0);
+    let whole_pixels = scale == 1.0;
     // Offsets in [lo, hi] along one axis; `centre` (scaled pixels) narrows them to those that
-    // keep that point inside the crop.
+    // keep that point inside the crop. Whole pixels when `whole_pixels`.
     let draw = |rng: &mut R, max_o: f64, scaled: f64, out: usize, centre: Option<f64>| -> f64 {
         if max_o <= 0.0 {
-            return (scaled - out as f64) / 2.0;
+            let o = (scaled - out as f64) / 2.0;
+            return if whole_pixels { o.floor() } else { o };
         }
         let (mut lo, mut hi) = (0.0, max_o);
         if let Some(c) = centre {
@@ -119,6 +127,11 @@ pub fn augment<R: Rng>(
             if l < h {
                 (lo, hi) = (l, h);
             }
+        }
+        if whole_pixels {
+            // Integers o with lo <= o < hi (the centre stays inside); lo itself if none.
+            let (a, b) = (lo.ceil(), (hi - 1e-9).floor());
+            return if a <= b { rng.random_range(a as i64..=b as i64) as f64 } else { lo.ceil().min(max_o.floor()) };
         }
         rng.random_range(lo..hi)
     };
@@ -232,7 +245,7 @@ fn wrap_degrees(a: f64) -> f64 {
 
 /// Applies `t` to `sample`. Radar is resampled bilinearly; BEV planes by nearest neighbour so
 /// occupancy stays binary and maxima stay maxima.
-pub fn apply(sample: &Sample, out_w: usize, out_h: usize, t: &Affine) -> Sample {
+pub fn apply(sample: &Sample<'_>, out_w: usize, out_h: usize, t: &Affine) -> Sample<'static> {
     let (w, h) = (sample.width, sample.height);
     let plane = w * h;
     let out_plane = out_w * out_h;
@@ -241,6 +254,14 @@ pub fn apply(sample: &Sample, out_w: usize, out_h: usize, t: &Affine) -> Sample 
     let mut bev = vec![0u8; n_bev * out_plane];
     let inv = 1.0 / t.scale;
     let inverse = (t.rotate != 0.0).then(|| Rotation::new(-t.rotate, w, h));
+    // Whole-pixel offsets, no scaling and a multiple of 90 degrees (on the square prepared
+    // images): every output pixel centre lands on an input pixel centre, so the radar is copied
+    // (what bilinear sampling gives there) instead of interpolated.
+    let exact = t.scale == 1.0
+        && t.ox.fract() == 0.0
+        && t.oy.fract() == 0.0
+        && t.rotate.rem_euclid(90.0) == 0.0
+        && (t.rotate.rem_euclid(180.0) == 0.0 || w == h);
     for v in 0..out_h {
         // Continuous source coordinates in the flipped, rotated frame.
         let ry = (v as f64 + 0.5 + t.oy) * inv;
@@ -254,11 +275,18 @@ pub fn apply(sample: &Sample, out_w: usize, out_h: usize, t: &Affine) -> Sample 
             let sx_f = if t.hflip { w as f64 - fx } else { fx } - 0.5;
             let sy_f = if t.vflip { h as f64 - fy } else { fy } - 0.5;
             let o = v * out_w + u;
-            radar[o] = bilinear(&sample.radar, w, h, sx_f, sy_f);
             let nx = sx_f.round();
             let ny = sy_f.round();
-            if n_bev > 0 && nx >= 0.0 && ny >= 0.0 && (nx as usize) < w && (ny as usize) < h {
-                let i = ny as usize * w + nx as usize;
+            let inside = nx >= 0.0 && ny >= 0.0 && (nx as usize) < w && (ny as usize) < h;
+            let i = if inside { ny as usize * w + nx as usize } else { 0 };
+            radar[o] = if !exact {
+                bilinear(&sample.radar, w, h, sx_f, sy_f)
+            } else if inside {
+                sample.radar[i]
+            } else {
+                0
+            };
+            if n_bev > 0 && inside {
                 for c in 0..n_bev {
                     bev[c * out_plane + o] = sample.bev[c * plane + i];
                 }
@@ -274,7 +302,7 @@ pub fn apply(sample: &Sample, out_w: usize, out_h: usize, t: &Affine) -> Sample 
             classes.push(c);
         }
     }
-    Sample { width: out_w, height: out_h, radar, bev, boxes, classes }
+    Sample { width: out_w, height: out_h, radar: radar.into(), bev: bev.into(), boxes, classes }
 }
 
 /// Bilinear sample of a u8 plane at (x, y) (pixel centres at integers), 0 outside.
@@ -302,17 +330,50 @@ fn bilinear(img: &[u8], w: usize, h: usize, x: f64, y: f64) -> u8 {
 mod tests {
     use super::*;
 
-    fn sample_with_dot(w: usize, h: usize, x: usize, y: usize, b: Obb) -> Sample {
+    fn sample_with_dot(w: usize, h: usize, x: usize, y: usize, b: Obb) -> Sample<'static> {
         let mut radar = vec![0u8; w * h];
         radar[y * w + x] = 200;
         let mut bev = vec![0u8; 3 * w * h];
         bev[y * w + x] = 255;
-        Sample { width: w, height: h, radar, bev, boxes: vec![b], classes: vec![0] }
+        Sample { width: w, height: h, radar: radar.into(), bev: bev.into(), boxes: vec![b], classes: vec![0] }
     }
 
     fn argmax(plane: &[u8], w: usize) -> (usize, usize) {
         let i = plane.iter().enumerate().max_by_key(|(_, v)| **v).unwrap().0;
         (i % w, i / w)
+    }
+
+    #[test]
+    fn unscaled_crops_copy_whole_pixels_exactly() {
+        use rand::SeedableRng;
+        // A 32x32 frame of scattered 0 / 200 pixels, one box; flips and quarter turns on, no
+        // scaling. Interpolation at a sub-pixel offset would give values in between.
+        let (w, h) = (32, 32);
+        let radar: Vec<u8> = (0..w * h).map(|i| if i * 7919 % 13 < 6 { 200 } else { 0 }).collect();
+        let bev: Vec<u8> = (0..3 * w * h).map(|i| (i * 13 % 241) as u8).collect();
+        let b = Obb { cx: 12.5, cy: 20.5, w: 4.0, h: 2.0, angle: 0.0 };
+        let s = Sample { width: w, height: h, radar: radar.clone().into(), bev: bev.into(), boxes: vec![b], classes: vec![0] };
+        let cfg = AugmentConfig { scale_range: (1.0, 1.0), quarter_turn_prob: 0.5, ..AugmentConfig::default() };
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        for _ in 0..50 {
+            let out = augment(&s, 16, 16, &cfg, &mut rng);
+            // Every output value is an input pixel's (nothing interpolated) ...
+            assert!(out.radar.iter().all(|&v| v == 0 || v == 200));
+            // ... and the box keeps its centre on a pixel centre, inside the crop.
+            assert_eq!(out.boxes.len(), 1, "the crop keeps the object's centre");
+            let c = out.boxes[0];
+            assert!((c.cx - 0.5).fract() == 0.0 && (c.cy - 0.5).fract() == 0.0, "{c:?}");
+        }
+        // Without rotation or flips, the crop is the source window itself.
+        let plain = AugmentConfig { hflip_prob: 0.0, vflip_prob: 0.0, scale_range: (1.0, 1.0), ..AugmentConfig::default() };
+        for _ in 0..20 {
+            let out = augment(&s, 16, 16, &plain, &mut rng);
+            let c = out.boxes[0];
+            let (ox, oy) = ((b.cx - c.cx) as usize, (b.cy - c.cy) as usize);
+            for v in 0..16 {
+                assert_eq!(&out.radar[v * 16..][..16], &radar[(v + oy) * w + ox..][..16]);
+            }
+        }
     }
 
     #[test]
@@ -412,7 +473,7 @@ mod tests {
         let mut s = sample_with_dot(8, 8, 2, 2, b);
         for y in 2..6 {
             for x in 2..4 {
-                s.radar[y * 8 + x] = 200;
+                s.radar.to_mut()[y * 8 + x] = 200;
             }
         }
         let cfg = AugmentConfig {

@@ -117,7 +117,7 @@ pub fn make_batch(datasets: &[Arc<PreparedDataset>], frames: &[FrameRef], cfg: &
         let frame = cached.as_ref().map_or(frames[0], |c| c.1[pos % frames.len()]);
         let view = datasets[frame.set].frame(frame.index);
         let (boxes, classes) = frame_targets(view.meta);
-        let sample = Sample { width: w, height: h, radar: view.radar.to_vec(), bev: view.bev.to_vec(), boxes, classes };
+        let sample = Sample { width: w, height: h, radar: view.radar.into(), bev: view.bev.into(), boxes, classes };
         let out = augment(&sample, cw, ch, &cfg.augment, &mut rng);
         batch.radar.extend_from_slice(&out.radar);
         batch.bev.extend_from_slice(&out.bev);
