@@ -737,6 +737,23 @@ mod tests {
     }
 
     #[test]
+    fn the_demo_fog_copy_is_mvdnets_training_range_on_the_training_sequences() {
+        // `cargo xtask demo` prepares its foggy training copy with this file.
+        let config = parse_config(include_str!("../../../../xtask/demo-fog.toml")).unwrap();
+        let fog = config.fog.clone().unwrap();
+        let model = FogConfig::default();
+        assert_eq!(fog.beta_range, Some([model.train_beta_min, model.train_beta_max]));
+        assert_eq!(fog.model, model);
+        assert_eq!(config.splits, vec!["train_good_weather", "train_good_and_bad_weather"]);
+        let defaults = PrepareConfig::default();
+        assert_eq!(
+            (&config.sync, &config.bev, &config.class_map, config.downsample, &config.crop),
+            (&defaults.sync, &defaults.bev, &defaults.class_map, defaults.downsample, &defaults.crop),
+            "the copy must share the clean set's grid and classes"
+        );
+    }
+
+    #[test]
     fn fog_beta_range_draws_per_frame_within_the_range_and_is_checked() {
         let config = parse_config("[fog]\nseed = 3\nbeta_range = [0.005, 0.08]\n").unwrap();
         let fog = config.fog.clone().unwrap();
