@@ -42,10 +42,13 @@ impl Detector {
         Ok(Self { varmap, backbone, head, device: device.clone() })
     }
 
-    /// Builds the detector and loads `model.safetensors` from `checkpoint_dir`.
+    /// Builds the detector and loads its weights from `checkpoint_dir`: the weight average
+    /// (`average.safetensors`, `run.average_from`) when the checkpoint has one, else
+    /// `model.safetensors`.
     pub fn load(cfg: &TrainConfig, checkpoint_dir: &Path, device: &Device) -> Result<Self> {
         let mut det = Self::new(cfg, 0, device)?;
-        let path = checkpoint_dir.join("model.safetensors");
+        let average = checkpoint_dir.join(crate::train::checkpoint::AVERAGE_FILE);
+        let path = if average.is_file() { average } else { checkpoint_dir.join("model.safetensors") };
         det.varmap.load(&path).with_context(|| format!("loading weights from {}", path.display()))?;
         Ok(det)
     }

@@ -50,6 +50,8 @@ iterations = 4
 checkpoint_period = 2
 eval_period = 0
 log_period = 1
+average_from = 2
+average_period = 1
 "#;
 
 fn weights(run: &Path, iteration: usize) -> Vec<u8> {
@@ -86,11 +88,16 @@ fn resume_is_exact_and_checkpoints_serve_eval_and_detect() {
     resume.push("--resume");
     radfuse(&resume);
     assert!(weights(Path::new(&full_run), 4) == weights(Path::new(&half_run), 4), "2N in one go != N + resume N");
+    // The weight average (snapshots at iterations 2, 3 and 4) resumes exactly too.
+    let average = |run: &str| std::fs::read(Path::new(run).join("checkpoints/iter_0000004/average.safetensors")).unwrap();
+    assert!(average(&full_run) == average(&half_run), "the weight average differs after resuming");
+    assert!(average(&full_run) != weights(Path::new(&full_run), 4), "the average is not the last weights");
     assert!(weights(Path::new(&full_run), 2) != weights(Path::new(&full_run), 4), "training did not change the weights");
     let state: serde_json::Value =
         serde_json::from_slice(&std::fs::read(Path::new(&half_run).join("checkpoints/iter_0000004/state.json")).unwrap())
             .unwrap();
     assert_eq!(state["iteration"], 4);
+    assert_eq!(state["average_count"], 3);
 
     // A finished run refuses to be overwritten without --resume.
     let again = Command::new(env!("CARGO_BIN_EXE_radfuse")).args(&full).output().unwrap();

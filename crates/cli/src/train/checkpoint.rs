@@ -5,6 +5,7 @@
 //! ```text
 //! RUN/config.toml                 the resolved training config
 //! RUN/checkpoints/iter_NNNNNNN/   model.safetensors, optimizer.safetensors, state.json
+//!                                 [, average.safetensors: run.average_from's weight average]
 //! RUN/last.json                   {"checkpoint": "checkpoints/iter_NNNNNNN"}
 //! RUN/best/                       a copy of the checkpoint with the best AP50
 //! ```
@@ -18,7 +19,12 @@ use anyhow::{Context, Result, bail};
 use candle_nn::VarMap;
 use serde::{Deserialize, Serialize};
 
+use super::average::WeightAverage;
 use super::optim::Optimizer;
+
+/// The weight average's file in a checkpoint folder; eval and detect load it instead of
+/// `model.safetensors` when it is there.
+pub const AVERAGE_FILE: &str = "average.safetensors";
 
 /// Everything besides tensors needed to continue a run exactly.
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
@@ -37,6 +43,9 @@ pub struct TrainState {
     pub config_toml: String,
     /// What the model was trained on: inference must prepare raw frames the same way.
     pub data: DataProvenance,
+    /// Snapshots in `average.safetensors` (`run.average_from`), if it exists.
+    #[serde(default)]
+    pub average_count: Option<u64>,
 }
 
 /// The prepared dataset's grid, classes and preparation config, kept with every checkpoint so
@@ -51,8 +60,15 @@ pub struct DataProvenance {
     pub prepare_config: serde_json::Value,
 }
 
-/// Writes a checkpoint for `state.iteration` and points `last.json` at it.
-pub fn save(run: &Path, vars: &VarMap, opt: &Optimizer, state: &TrainState) -> Result<PathBuf> {
+/// Writes a checkpoint for `state.iteration` (with the weight average, if one has begun) and
+/// points `last.json` at it.
+pub fn save(
+    run: &Path,
+    vars: &VarMap,
+    opt: &Optimizer,
+    average: Option<&WeightAverage>,
+    state: &TrainState,
+) -> Result<PathBuf> {
     let dir_name = format!("iter_{:07}", state.iteration);
     let checkpoints = run.join("checkpoints");
     fs::create_dir_all(&checkpoints).with_context(|| format!("creating {}", checkpoints.display()))?;
@@ -63,7 +79,13 @@ pub fn save(run: &Path, vars: &VarMap, opt: &Optimizer, state: &TrainState) -> R
     fs::create_dir_all(&tmp)?;
     vars.save(tmp.join("model.safetensors")).context("saving model weights")?;
     opt.save(&tmp.join("optimizer.safetensors")).context("saving optimiser state")?;
-    fs::write(tmp.join("state.json"), serde_json::to_vec_pretty(state)?)?;
+    let mut state = state.clone();
+    state.average_count = None;
+    if let Some(avg) = average.filter(|a| a.count > 0) {
+        avg.save(&tmp.join(AVERAGE_FILE)).context("saving the weight average")?;
+        state.average_count = Some(avg.count);
+    }
+    fs::write(tmp.join("state.json"), serde_json::to_vec_pretty(&state)?)?;
     let final_dir = checkpoints.join(&dir_name);
     if final_dir.exists() {
         fs::remove_dir_all(&final_dir)?;
@@ -81,7 +103,10 @@ pub fn mark_best(run: &Path, dir: &Path) -> Result<()> {
         fs::remove_dir_all(&tmp)?;
     }
     fs::create_dir_all(&tmp)?;
-    for name in ["model.safetensors", "optimizer.safetensors", "state.json"] {
+    for name in ["model.safetensors", "optimizer.safetensors", "state.json", AVERAGE_FILE] {
+        if name == AVERAGE_FILE && !dir.join(name).exists() {
+            continue;
+        }
         fs::copy(dir.join(name), tmp.join(name)).with_context(|| format!("copying {name} to best"))?;
     }
     let best = run.join("best");

@@ -98,6 +98,16 @@ pub struct RunConfig {
     /// Seed of every random choice (data order, augmentation, sampling, initialisation).
     #[serde(default)]
     pub seed: u64,
+    /// Stochastic Weight Averaging (Izmailov et al., UAI 2018), not in the paper: from this
+    /// iteration on, the equal-weight mean of the weights every `average_period` iterations,
+    /// BatchNorm running statistics included (averaged like the weights, rather than
+    /// recomputed as the SWA paper does). Checkpoints then also hold `average.safetensors`,
+    /// which `radfuse eval` and `radfuse detect` use. `None` (the default) turns it off.
+    #[serde(default)]
+    pub average_from: Option<usize>,
+    /// Iterations between the snapshots of `average_from`.
+    #[serde(default = "default_average_period")]
+    pub average_period: usize,
 }
 
 fn default_batch() -> usize {
@@ -117,6 +127,9 @@ fn default_workers() -> usize {
 }
 fn default_checkpoint_period() -> usize {
     500
+}
+fn default_average_period() -> usize {
+    10
 }
 fn default_log_period() -> usize {
     10
@@ -153,6 +166,8 @@ impl TrainConfig {
                 log_period: 20,
                 max_consecutive_nonfinite: default_max_nonfinite(),
                 seed: 0,
+                average_from: None,
+                average_period: default_average_period(),
             },
         }
     }
@@ -214,6 +229,8 @@ impl TrainConfig {
             log_period: 10,
             max_consecutive_nonfinite: default_max_nonfinite(),
             seed: 0,
+            average_from: None,
+            average_period: default_average_period(),
         };
         cfg
     }
@@ -275,8 +292,8 @@ impl TrainConfig {
                 bail!("data.crop = ({w}, {h}): both sides must be positive multiples of the stride {stride}");
             }
         }
-        if self.run.iterations == 0 || self.run.checkpoint_period == 0 || self.run.log_period == 0 {
-            bail!("run.iterations, run.checkpoint_period and run.log_period must be at least 1");
+        if self.run.iterations == 0 || self.run.checkpoint_period == 0 || self.run.log_period == 0 || self.run.average_period == 0 {
+            bail!("run.iterations, run.checkpoint_period, run.log_period and run.average_period must be at least 1");
         }
         self.head.validate().context("head")?;
         Ok(())

@@ -5,11 +5,13 @@
 pub mod augment;
 /// The training config (TOML, presets `paper` and `tiny`).
 pub mod config;
-/// Background, deterministic batch loading from a prepared dataset.
+/// Background, deterministic batch loading from one or more prepared datasets.
 pub mod loader;
 /// The training loop.
 pub mod run;
+/// Stochastic Weight Averaging of the last iterations (`run.average_from`).
+pub mod average;
 /// Atomic checkpoints and `--checkpoint RUN_OR_FILE` resolution.
 pub mod checkpoint;
-/// SGD with momentum and weight decay, warm-up + step LR, gradient clipping.
+/// SGD with momentum or AdamW, weight decay, warm-up + step or cosine LR, gradient clipping.
 pub mod optim;

@@ -17,6 +17,7 @@ use radiate_io::prepared::{FrameFilter, PreparedDataset};
 use rpn_obb::head::ImageTargets;
 use serde_json::json;
 
+use super::average::WeightAverage;
 use super::checkpoint::{self, DataProvenance, TrainState};
 use super::config::TrainConfig;
 use super::loader::{FrameRef, Loader, LoaderConfig, derive_seed};
@@ -144,6 +145,7 @@ pub fn train(job: TrainJob) -> Result<TrainSummary> {
             best_iteration: None,
             config_toml: cfg.to_toml_string(),
             data: provenance.clone(),
+            average_count: None,
         };
         (cfg, state, None)
     };
@@ -179,6 +181,13 @@ pub fn train(job: TrainJob) -> Result<TrainSummary> {
         varmap.load(dir.join("model.safetensors")).with_context(|| format!("loading {}", dir.display()))?;
         opt.load(&dir.join("optimizer.safetensors"))?;
     }
+    let mut average = match (&resume_from, state.average_count) {
+        (Some(dir), Some(count)) => {
+            let path = dir.join(checkpoint::AVERAGE_FILE);
+            Some(WeightAverage::load(&path, count).with_context(|| format!("loading {}", path.display()))?)
+        }
+        _ => cfg.run.average_from.map(|_| WeightAverage::default()),
+    };
 
     let loader_cfg = LoaderConfig {
         batch_size: cfg.data.batch_size,
@@ -232,6 +241,11 @@ pub fn train(job: TrainJob) -> Result<TrainSummary> {
             }
         }
         state.iteration += 1;
+        if let (Some(avg), Some(from)) = (average.as_mut(), cfg.run.average_from) {
+            if state.iteration >= from && (state.iteration - from) % cfg.run.average_period == 0 {
+                avg.update(&det.varmap)?;
+            }
+        }
         if let Some(reason) = skip_reason {
             state.skipped_steps += 1;
             consecutive_bad += 1;
@@ -283,7 +297,7 @@ pub fn train(job: TrainJob) -> Result<TrainSummary> {
                     state.best_iteration = Some(state.iteration);
                 }
             }
-            last_checkpoint = checkpoint::save(&job.out, &det.varmap, &opt, &state)?;
+            last_checkpoint = checkpoint::save(&job.out, &det.varmap, &opt, average.as_ref(), &state)?;
             if eval_now && state.best_iteration == Some(state.iteration) {
                 checkpoint::mark_best(&job.out, &last_checkpoint)?;
             }
