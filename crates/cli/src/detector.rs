@@ -82,14 +82,26 @@ impl Detector {
     pub fn loss(&self, radar: &Tensor, bev: Option<&Tensor>, targets: &[ImageTargets], rng: &mut ChaCha8Rng) -> Result<HeadLosses> {
         let (_, _, h, w) = radar.dims4()?;
         let features = self.backbone.forward_t(radar, bev, true)?;
-        Ok(self.head.loss(&features, (h, w), targets, rng)?)
+        let image = self.head_image(radar)?;
+        Ok(self.head.loss(&features, image.as_ref(), (h, w), targets, rng)?)
     }
 
     /// Detections per image (inference mode: BatchNorm running statistics).
     pub fn detect(&self, radar: &Tensor, bev: Option<&Tensor>) -> Result<Vec<Vec<Detection>>> {
         let (_, _, h, w) = radar.dims4()?;
         let features = self.backbone.forward_t(radar, bev, false)?;
-        Ok(self.head.detect(&features, (h, w))?)
+        let image = self.head_image(radar)?;
+        Ok(self.head.detect(&features, image.as_ref(), (h, w))?)
+    }
+
+    /// The radar image the RoI stage pools beside the features (`head.roi.image_pool`):
+    /// `(B, 1, H, W)` f32, u8 values times the backbone's `normalization.scale`.
+    fn head_image(&self, radar: &Tensor) -> Result<Option<Tensor>> {
+        if self.head.config().roi.image_pool().is_none() {
+            return Ok(None);
+        }
+        let scale = f64::from(self.backbone.config().input.normalization.scale);
+        Ok(Some((radar.to_dtype(DType::F32)? * scale)?))
     }
 }
 

@@ -175,7 +175,7 @@ fn bench_head(c: &mut Criterion) {
     g.sample_size(10);
     g.bench_function("loss_fwd_bwd/b1_c256_72x72", |b| {
         b.iter(|| {
-            head.loss(features.as_tensor(), (1152, 1152), &targets, &mut rng)
+            head.loss(features.as_tensor(), None, (1152, 1152), &targets, &mut rng)
                 .unwrap()
                 .total
                 .backward()
@@ -183,7 +183,7 @@ fn bench_head(c: &mut Criterion) {
         })
     });
     g.bench_function("detect/b1_c256_72x72", |b| {
-        b.iter(|| head.detect(features.as_tensor(), (1152, 1152)).unwrap())
+        b.iter(|| head.detect(features.as_tensor(), None, (1152, 1152)).unwrap())
     });
     g.finish();
 }

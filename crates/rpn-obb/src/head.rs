@@ -128,13 +128,15 @@ impl OrientedHead {
         &self.cfg
     }
 
-    /// Training losses. `features`: `(B, C, H, W)`; `image_size`: `(height, width)` of the
-    /// input images in pixels; `targets`: one per image. Proposals come from the RPN in training
+    /// Training losses. `features`: `(B, C, H, W)`; `image`: the input images `(B, Ci, H', W')`
+    /// for `roi.image_pool` (else `None`); `image_size`: `(height, width)` of the input images
+    /// in pixels; `targets`: one per image. Proposals come from the RPN in training
     /// mode (pre-NMS 12000, post-NMS 2000), detached; the RoI stage samples among them plus the
     /// ground truth. `rng` drives the anchor and RoI sampling.
     pub fn loss(
         &self,
         features: &Tensor,
+        image: Option<&Tensor>,
         image_size: (usize, usize),
         targets: &[ImageTargets],
         rng: &mut impl Rng,
@@ -152,7 +154,7 @@ impl OrientedHead {
         let (rpn_cls, rpn_reg, rpn_stats) = self.rpn.losses(&out, targets, rng)?;
         let proposals = self.rpn.proposals(&out, image_size, true)?;
         let mean_proposals = proposals.iter().map(Vec::len).sum::<usize>() as f32 / b.max(1) as f32;
-        let (roi_cls, roi_reg, roi_stats) = self.roi.losses(features, &proposals, targets, rng)?;
+        let (roi_cls, roi_reg, roi_stats) = self.roi.losses(features, image, &proposals, targets, rng)?;
         let total = (((&rpn_cls + &rpn_reg)? + &roi_cls)? + &roi_reg)?;
         Ok(HeadLosses {
             rpn_cls,
@@ -183,15 +185,16 @@ impl OrientedHead {
 
     /// Detections per image, best first: at most `detections_per_image`, score above
     /// `score_thresh_test`, per-class NMS at `nms_thresh_test`. `features`: `(B, C, H, W)`;
-    /// `image_size`: `(height, width)`.
+    /// `image`: the input images for `roi.image_pool`; `image_size`: `(height, width)`.
     pub fn detect(
         &self,
         features: &Tensor,
+        image: Option<&Tensor>,
         image_size: (usize, usize),
     ) -> Result<Vec<Vec<Detection>>> {
         let features = features.detach();
         let proposals = self.proposals(&features, image_size)?;
-        self.roi.detect(&features, &proposals, image_size)
+        self.roi.detect(&features, image, &proposals, image_size)
     }
 
     fn check_channels(&self, c: usize) {

@@ -75,6 +75,52 @@ pub struct RoiConfig {
     /// ([`crate::coder::fold_angle_towards`]; radfuse's choice, detectron2 does not fold).
     #[serde(default = "crate::rpn::default_fold")]
     pub fold_target_angles: bool,
+    /// Also pool the input image itself around each RoI and feed it to the box head beside
+    /// the pooled features (radfuse's addition, off by default; docs/TRAINING.md). The
+    /// backbone's stride-16 map puts a 31 x 15 px car in under two cells, which limits how
+    /// finely the head can place its edges; the image keeps every pixel.
+    #[serde(default)]
+    pub image_pool: ImagePoolConfig,
+}
+
+/// Settings of [`RoiConfig::image_pool`].
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ImagePoolConfig {
+    /// Pool the image at all (default off: the paper's head).
+    #[serde(default)]
+    pub enabled: bool,
+    /// Channels of the image given to the head (1: the radar plane).
+    #[serde(default = "default_image_channels")]
+    pub channels: usize,
+    /// Output bins per side.
+    #[serde(default = "default_image_pooled")]
+    pub pooled: usize,
+    /// The pooled region is the RoI with its width and height times this, so the head sees
+    /// the object's edges and a margin around them.
+    #[serde(default = "default_image_context")]
+    pub context: f32,
+}
+
+fn default_image_channels() -> usize {
+    1
+}
+fn default_image_pooled() -> usize {
+    7
+}
+fn default_image_context() -> f32 {
+    1.5
+}
+
+impl Default for ImagePoolConfig {
+    fn default() -> Self {
+        Self {
+            enabled: false,
+            channels: default_image_channels(),
+            pooled: default_image_pooled(),
+            context: default_image_context(),
+        }
+    }
 }
 
 fn default_classes() -> usize {
@@ -128,11 +174,17 @@ impl Default for RoiConfig {
             nms_thresh_test: default_nms_test(),
             detections_per_image: default_dets(),
             fold_target_angles: crate::rpn::default_fold(),
+            image_pool: ImagePoolConfig::default(),
         }
     }
 }
 
 impl RoiConfig {
+    /// `image_pool` when enabled.
+    pub fn image_pool(&self) -> Option<ImagePoolConfig> {
+        self.image_pool.enabled.then_some(self.image_pool)
+    }
+
     /// Checks ranges; the message names the field.
     pub fn validate(&self) -> std::result::Result<(), String> {
         if self.num_classes == 0 {
@@ -159,6 +211,13 @@ impl RoiConfig {
                 self.bbox_reg_weights
             ));
         }
+        if let Some(ip) = self.image_pool() {
+            if ip.channels == 0 || ip.pooled == 0 || !(ip.context.is_finite() && ip.context > 0.0) {
+                return Err(format!(
+                    "roi.image_pool: channels and pooled must be positive and context > 0 (got {ip:?})"
+                ));
+            }
+        }
         if self.smooth_l1_beta < 0.0
             || self.reg_loss_weight < 0.0
             || !(0.0..=1.0).contains(&self.nms_thresh_test)
@@ -181,9 +240,11 @@ pub struct BoxHead {
 }
 
 impl BoxHead {
-    /// A head on pooled features of `in_channels x pooled x pooled`.
+    /// A head on pooled features of `in_channels x pooled x pooled`, plus the pooled image
+    /// (`channels x pooled x pooled` of `cfg.image_pool`) when set.
     pub fn new(cfg: &RoiConfig, in_channels: usize, vb: VarBuilder) -> candle_core::Result<Self> {
-        let in_dim = in_channels * cfg.pooler.pooled * cfg.pooler.pooled;
+        let image_dim = cfg.image_pool().map_or(0, |ip| ip.channels * ip.pooled * ip.pooled);
+        let in_dim = in_channels * cfg.pooler.pooled * cfg.pooler.pooled + image_dim;
         let mut fcs = Vec::with_capacity(cfg.num_fc);
         let mut dim = in_dim;
         for i in 0..cfg.num_fc {
@@ -234,18 +295,23 @@ impl BoxHead {
         })
     }
 
-    /// `pooled`: `(R, C, P, P)`. Returns class logits `(R, K + 1)` (background at index `K`) and
+    /// `pooled`: `(R, C, P, P)`; `image`: the pooled image `(R, Ci, Q, Q)` when the head was
+    /// built with `image_pool`. Returns class logits `(R, K + 1)` (background at index `K`) and
     /// per-class deltas `(R, 5K)` (class `c` at columns `5c..5c + 5`).
-    pub fn forward(&self, pooled: &Tensor) -> candle_core::Result<(Tensor, Tensor)> {
+    pub fn forward(&self, pooled: &Tensor, image: Option<&Tensor>) -> candle_core::Result<(Tensor, Tensor)> {
         let (r, c, p, q) = pooled.dims4()?;
+        let mut x = pooled.reshape((r, c * p * q))?;
+        if let Some(image) = image {
+            x = Tensor::cat(&[&x, &image.flatten_from(1)?], 1)?;
+        }
         assert_eq!(
-            c * p * q,
+            x.dim(1)?,
             self.in_dim,
-            "BoxHead: pooled features {:?} do not flatten to {}",
+            "BoxHead: pooled features {:?} (image {:?}) do not flatten to {}",
             pooled.dims(),
+            image.map(|i| i.dims().to_vec()),
             self.in_dim
         );
-        let mut x = pooled.reshape((r, c * p * q))?;
         for fc in &self.fcs {
             x = fc.forward(&x)?.relu()?;
         }
@@ -291,11 +357,47 @@ impl RoiHeads {
         &self.cfg
     }
 
-    /// The RoI losses `(cls, reg)` (scalars) for `features` `(B, C, H, W)`, the RPN's
-    /// `proposals` per image and the `targets` (validated by the caller).
+    /// The pooled image `(R, Ci, Q, Q)` around `rois` (`(R, 6)`), when `image_pool` is set.
+    /// `image`: `(B, Ci, H, W)` in image pixels.
+    fn pool_image(&self, image: Option<&Tensor>, rois: &Tensor) -> Result<Option<Tensor>> {
+        let Some(ip) = self.cfg.image_pool() else {
+            return Ok(None);
+        };
+        let Some(image) = image else {
+            return Err(crate::error::RpnError::Config(
+                "roi.image_pool is set but no image was given to the RoI stage".into(),
+            ));
+        };
+        let (_, ci, _, _) = image.dims4()?;
+        if ci != ip.channels {
+            return Err(crate::error::RpnError::Config(format!(
+                "roi.image_pool.channels = {} but the image has {ci} channels",
+                ip.channels
+            )));
+        }
+        let n = rois.dim(0)?;
+        let scale = Tensor::from_vec(
+            vec![1f32, 1.0, 1.0, ip.context, ip.context, 1.0],
+            (1, 6),
+            rois.device(),
+        )?;
+        let context = rois.broadcast_mul(&scale)?;
+        let cfg = RoiAlignConfig {
+            pooled: ip.pooled,
+            sampling_ratio: 0,
+        };
+        let pooled = roi_align_rotated(&image.detach(), &context, 1.0, cfg)?;
+        debug_assert_eq!(pooled.dim(0)?, n);
+        Ok(Some(pooled))
+    }
+
+    /// The RoI losses `(cls, reg)` (scalars) for `features` `(B, C, H, W)` (and the input
+    /// `image` `(B, Ci, H', W')` for `image_pool`), the RPN's `proposals` per image and the
+    /// `targets` (validated by the caller).
     pub fn losses(
         &self,
         features: &Tensor,
+        image: Option<&Tensor>,
         proposals: &[Vec<Proposal>],
         targets: &[ImageTargets],
         rng: &mut impl Rng,
@@ -363,7 +465,8 @@ impl RoiHeads {
         }
         let rois = Tensor::from_vec(rois, (n, 6), dev)?;
         let pooled = roi_align_rotated(features, &rois, self.spatial_scale, self.cfg.pooler)?;
-        let (logits, deltas) = self.head.forward(&pooled)?;
+        let pooled_image = self.pool_image(image, &rois)?;
+        let (logits, deltas) = self.head.forward(&pooled, pooled_image.as_ref())?;
         let cls = candle_nn::loss::cross_entropy(&logits, &Tensor::from_vec(classes, n, dev)?)?;
         let reg = if fg_rows.is_empty() {
             (deltas.sum_all()? * 0.0)?
@@ -379,12 +482,13 @@ impl RoiHeads {
         Ok((cls, reg, stats))
     }
 
-    /// Detections per image from `features` `(B, C, H, W)` and the RPN's test-time `proposals`;
-    /// `image_size` is `(height, width)`. Boxes are clipped like detectron2's (nearly horizontal
+    /// Detections per image from `features` `(B, C, H, W)` (and the input `image` for
+    /// `image_pool`) and the RPN's test-time `proposals`; `image_size` is `(height, width)`. Boxes are clipped like detectron2's (nearly horizontal
     /// ones only), then score-thresholded, per-class NMSed and cut to `detections_per_image`.
     pub fn detect(
         &self,
         features: &Tensor,
+        image: Option<&Tensor>,
         proposals: &[Vec<Proposal>],
         image_size: (usize, usize),
     ) -> Result<Vec<Vec<Detection>>> {
@@ -413,7 +517,8 @@ impl RoiHeads {
             self.spatial_scale,
             self.cfg.pooler,
         )?;
-        let (logits, deltas) = self.head.forward(&pooled)?;
+        let pooled_image = self.pool_image(image, &rois)?;
+        let (logits, deltas) = self.head.forward(&pooled, pooled_image.as_ref())?;
         let probs: Vec<f32> = candle_nn::ops::softmax_last_dim(&logits)?
             .to_device(&Device::Cpu)?
             .to_dtype(DType::F32)?
@@ -463,5 +568,55 @@ impl RoiHeads {
             );
         }
         Ok(out)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use candle_nn::VarMap;
+
+    #[test]
+    fn image_pool_feeds_the_image_around_each_roi_to_the_head() {
+        let dev = Device::Cpu;
+        let cfg = RoiConfig {
+            fc_dim: 8,
+            score_thresh_test: 0.0,
+            image_pool: ImagePoolConfig {
+                enabled: true,
+                ..ImagePoolConfig::default()
+            },
+            ..RoiConfig::default()
+        };
+        let map = VarMap::new();
+        let heads =
+            RoiHeads::new(cfg, 4, 4, VarBuilder::from_varmap(&map, DType::F32, &dev)).unwrap();
+        // fc1 takes 4 x 7 x 7 features plus 1 x 7 x 7 image bins.
+        let fc1 = map.data().lock().unwrap()["fc1.weight"].dims().to_vec();
+        assert_eq!(fc1, vec![8, 4 * 49 + 49]);
+        let features = Tensor::zeros((1, 4, 16, 16), DType::F32, &dev).unwrap();
+        let proposals = vec![vec![Proposal {
+            obb: Obb::new(32.0, 30.0, 20.0, 10.0, 0.0),
+            logit: 0.0,
+        }]];
+        assert!(matches!(
+            heads.detect(&features, None, &proposals, (64, 64)),
+            Err(crate::error::RpnError::Config(_))
+        ));
+        // With zero features, the scores depend on the image alone: a bright patch under the
+        // RoI changes them, one far outside its context does not.
+        let score = |patch: (usize, usize)| {
+            let mut pixels = vec![0f32; 64 * 64];
+            for y in patch.1..patch.1 + 4 {
+                for x in patch.0..patch.0 + 4 {
+                    pixels[y * 64 + x] = 1.0;
+                }
+            }
+            let image = Tensor::from_vec(pixels, (1, 1, 64, 64), &dev).unwrap();
+            heads.detect(&features, Some(&image), &proposals, (64, 64)).unwrap()[0][0].score
+        };
+        let (blank, under, far) = (score((60, 0)), score((30, 28)), score((0, 60)));
+        assert_eq!(blank, far);
+        assert_ne!(blank, under);
     }
 }

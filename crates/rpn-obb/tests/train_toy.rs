@@ -132,7 +132,7 @@ fn head_learns_toy_boxes() {
         if step == 150 {
             opt.set_learning_rate(0.0005);
         }
-        let losses = head.loss(&features, image, &targets, &mut rng).unwrap();
+        let losses = head.loss(&features, None, image, &targets, &mut rng).unwrap();
         history.push(losses.total.to_scalar::<f32>().unwrap());
         opt.backward_step(&losses.total).unwrap();
     }
@@ -155,7 +155,7 @@ fn head_learns_toy_boxes() {
             "best IoU among the top-30 proposals with {b:?} is {best}"
         );
     }
-    let dets = head.detect(&features, image).unwrap();
+    let dets = head.detect(&features, None, image).unwrap();
     assert!(dets[0].len() <= 100);
     assert!(
         dets[0].windows(2).all(|p| p[0].score >= p[1].score),
