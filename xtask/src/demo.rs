@@ -1,8 +1,10 @@
 //! `cargo xtask demo`: the README's main job on the embedded default dataset. Synthesises
-//! RADIATE sequences, prepares them, trains the tiny detector (`xtask/demo.toml`: the `tiny`
-//! preset plus quarter turns) with mid fusion and radar only,
-//! evaluates both on the test split (fog included), runs detection on a raw test sequence and
-//! writes `target/demo/report.json` plus PNGs. Sized for 2 CPU cores in about 15 minutes.
+//! RADIATE sequences, prepares them (and a copy of the training sequences with MVDNet's Lidar
+//! fog, `xtask/demo-fog.toml`), trains the tiny detector (`xtask/demo.toml`: the `tiny` preset
+//! plus quarter turns) on both with mid fusion and radar only,
+//! side by side, evaluates both on the test split (fog included), runs detection on a raw test
+//! sequence and writes `target/demo/report.json` plus PNGs. Sized for 2 CPU cores in 15 minutes,
+//! the first release build included.
 
 use std::path::Path;
 use std::time::Instant;
@@ -48,7 +50,7 @@ pub fn run(args: &[String]) -> Result<()> {
     }
     std::fs::create_dir_all(&out)?;
     let p = |name: &str| out.join(name).to_string_lossy().into_owned();
-    let (radiate, prepared) = (p("radiate"), p("prepared"));
+    let (radiate, prepared, foggy) = (p("radiate"), p("prepared"), p("prepared-fog"));
 
     crate::radfuse(&bin, &[
         "synth", "--out", &radiate, "--sequences", &opts.sequences.to_string(), "--frames",
@@ -57,31 +59,73 @@ pub fn run(args: &[String]) -> Result<()> {
     crate::radfuse(&bin, &["inspect", &format!("{radiate}/fog_1_0")])?;
     crate::radfuse(&bin, &["render", &format!("{radiate}/fog_1_0"), "--frame", "1", "--out", &p("fog_1_0_frame_000001.png")])?;
     crate::radfuse(&bin, &["prepare", "--radiate", &radiate, "--out", &prepared])?;
+    let fog_config = crate::workspace_root().join("xtask").join("demo-fog.toml").to_string_lossy().into_owned();
+    crate::radfuse(&bin, &["prepare", "--radiate", &radiate, "--out", &foggy, "--config", &fog_config])?;
 
     let mut runs = vec![("mid", "run-fusion")];
     if !opts.fusion_only {
         runs.push(("radar_only", "run-radar"));
     }
     let config = crate::workspace_root().join("xtask").join("demo.toml").to_string_lossy().into_owned();
-    let mut results = Vec::new();
-    for (fusion, name) in &runs {
-        let run = p(name);
-        let t = Instant::now();
-        let mut train = vec![
-            "train", "--data", &prepared, "--config", &config, "--fusion", fusion, "--out", &run, "--train-split",
-            "good_and_bad_weather",
-        ];
-        let iterations = opts.iterations.map(|n| n.to_string());
-        if let Some(n) = &iterations {
-            train.extend(["--iterations", n.as_str()]);
+    // The modes train side by side: one run keeps about one core busy (candle's elementwise
+    // ops run on the calling thread), so two together take little longer than one
+    // (docs/BENCHMARKS.md, session 4). Each mode's output goes to target/demo/<mode>.log.
+    println!("training {} side by side (logs: {}/<mode>.log)", runs.iter().map(|r| r.0).collect::<Vec<_>>().join(" and "), out.display());
+    let results: Vec<(String, f64, serde_json::Value)> = std::thread::scope(|scope| -> Result<_> {
+        let handles: Vec<_> = runs
+            .iter()
+            .map(|&(fusion, name)| {
+                let (bin, config, prepared, foggy, p) = (&bin, &config, &prepared, &foggy, &p);
+                let iterations = opts.iterations.map(|n| n.to_string());
+                scope.spawn(move || -> Result<(String, f64, serde_json::Value)> {
+                    let run = p(name);
+                    let log = Path::new(&p(&format!("{fusion}.log"))).to_path_buf();
+                    let t = Instant::now();
+                    let mut train = vec![
+                        "train", "--data", prepared, "--data", foggy, "--config", config, "--fusion", fusion, "--out",
+                        &run, "--train-split", "good_and_bad_weather", "--quiet",
+                    ];
+                    if let Some(n) = &iterations {
+                        train.extend(["--iterations", n.as_str()]);
+                    }
+                    crate::radfuse_logged(bin, &train, &log)?;
+                    let train_seconds = t.elapsed().as_secs_f64();
+                    println!("{fusion}: trained in {train_seconds:.0} s");
+                    let eval_dir = p(&format!("eval-{fusion}"));
+                    crate::radfuse_logged(
+                        bin,
+                        &["eval", "--data", prepared, "--split", "test", "--checkpoint", &run, "--out", &eval_dir],
+                        &log,
+                    )?;
+                    let metrics: serde_json::Value = read_json(&Path::new(&eval_dir).join("metrics.json"))?;
+                    Ok((fusion.to_string(), train_seconds, metrics))
+                })
+            })
+            .collect();
+        // Progress every 30 s from each run's metrics log.
+        while !handles.iter().all(|h| h.is_finished()) {
+            for _ in 0..300 {
+                std::thread::sleep(std::time::Duration::from_millis(100));
+                if handles.iter().all(|h| h.is_finished()) {
+                    break;
+                }
+            }
+            let progress: Vec<String> = runs
+                .iter()
+                .filter_map(|(fusion, name)| {
+                    let run = out.join(name);
+                    if run.join("summary.json").exists() {
+                        return Some(format!("{fusion} evaluating"));
+                    }
+                    last_iteration(&run).map(|i| format!("{fusion} {i} it"))
+                })
+                .collect();
+            if !progress.is_empty() {
+                println!("  {:.0} s: {}", started.elapsed().as_secs_f64(), progress.join(", "));
+            }
         }
-        crate::radfuse(&bin, &train)?;
-        let train_seconds = t.elapsed().as_secs_f64();
-        let eval_dir = p(&format!("eval-{fusion}"));
-        crate::radfuse(&bin, &["eval", "--data", &prepared, "--split", "test", "--checkpoint", &run, "--out", &eval_dir])?;
-        let metrics: serde_json::Value = read_json(&Path::new(&eval_dir).join("metrics.json"))?;
-        results.push((fusion.to_string(), train_seconds, metrics));
-    }
+        handles.into_iter().map(|h| h.join().map_err(|_| anyhow::anyhow!("a demo thread panicked"))?).collect()
+    })?;
     crate::radfuse(&bin, &[
         "detect", "--checkpoint", &p("run-fusion"), "--sequence", &format!("{radiate}/fog_1_0"), "--out", &p("detect-fog_1_0"),
     ])?;
@@ -91,6 +135,8 @@ pub fn run(args: &[String]) -> Result<()> {
     report.insert("ap50".into(), fusion_metrics["ap50"].clone());
     report.insert("stats".into(), fusion_metrics["stats"].clone());
     report.insert("training_seconds".into(), serde_json::json!(fusion_seconds));
+    report.insert("modes_trained_side_by_side".into(), serde_json::json!(true));
+    report.insert("train_data".into(), serde_json::json!([&prepared, &foggy]));
     // The length the runs resolved (demo.toml or --iterations), from the training summary.
     let iterations = read_json(&Path::new(&p("run-fusion")).join("summary.json"))?["iterations"].clone();
     report.insert("iterations".into(), iterations.clone());
@@ -123,6 +169,12 @@ pub fn run(args: &[String]) -> Result<()> {
     println!("report: {}", out.join("report.json").display());
     println!("total {:.0} s", started.elapsed().as_secs_f64());
     Ok(())
+}
+
+/// The last iteration `RUN/metrics.jsonl` logged, if any.
+fn last_iteration(run: &Path) -> Option<u64> {
+    let text = std::fs::read_to_string(run.join("metrics.jsonl")).ok()?;
+    text.lines().rev().find_map(|l| serde_json::from_str::<serde_json::Value>(l).ok()?.get("iteration")?.as_u64())
 }
 
 fn read_json(path: &Path) -> Result<serde_json::Value> {

@@ -69,6 +69,21 @@ pub fn radfuse(bin: &Path, args: &[&str]) -> Result<()> {
     run_checked(Command::new(bin).args(args)).with_context(|| format!("radfuse {}", args.join(" ")))
 }
 
+/// Runs `radfuse` with `args`, its standard output and error appended to `log`, failing (with
+/// the log's path) when it exits non-zero.
+pub fn radfuse_logged(bin: &Path, args: &[&str], log: &Path) -> Result<()> {
+    use std::io::Write as _;
+    let mut file = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(log)
+        .with_context(|| format!("opening {}", log.display()))?;
+    writeln!(file, "$ radfuse {}", args.join(" "))?;
+    let err = file.try_clone()?;
+    run_checked(Command::new(bin).args(args).stdout(file).stderr(err))
+        .with_context(|| format!("radfuse {} (output in {})", args.join(" "), log.display()))
+}
+
 /// Runs `radfuse` with `args` and returns its standard output.
 pub fn radfuse_output(bin: &Path, args: &[&str]) -> Result<String> {
     println!("$ radfuse {}", args.join(" "));

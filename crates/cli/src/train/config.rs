@@ -353,7 +353,7 @@ mod tests {
     }
 
     #[test]
-    fn the_demo_config_is_tiny_with_quarter_turns() {
+    fn the_demo_config_is_tiny_with_quarter_turns_and_weight_averaging() {
         // `cargo xtask demo` trains with this file; it must parse and differ from `tiny` only
         // where it says.
         let cfg = TrainConfig::from_toml_str(include_str!("../../../../xtask/demo.toml")).unwrap();
@@ -361,8 +361,10 @@ mod tests {
         want.augment.quarter_turn_prob = 0.5;
         want.run.eval_period = 0;
         want.run.final_eval = false;
-        want.run.iterations = 2200;
-        want.solver.steps = vec![1870];
+        want.run.iterations = 2800;
+        want.solver.steps = vec![2380];
+        want.run.average_from = Some(2380);
+        want.run.average_period = 10;
         assert_eq!(cfg, want);
     }
 
