@@ -22,7 +22,8 @@ pub struct Args {
     /// A preset (`paper` = Table I, `tiny` = the CPU configuration) or a fusion-net TOML file.
     #[arg(long, default_value = "paper")]
     pub config: String,
-    /// TOML file with the detection head's settings (rpn-obb `HeadConfig`); defaults otherwise.
+    /// TOML file with the detection head's settings (rpn-obb `HeadConfig`); otherwise the head
+    /// of the training preset of the same name (`paper`, `tiny`), or rpn-obb's defaults.
     #[arg(long)]
     pub head: Option<PathBuf>,
     /// Print JSON: `{"blocks": [{"name", "params", "output_shape", "flops"}], "backbone_params",
@@ -52,7 +53,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 .map_err(BadInput::wrap)
                 .with_context(|| format!("in {}", path.display()))?
         }
-        None => HeadConfig::default(),
+        None => preset_head(&args.config),
     };
     let blocks = block_summaries(&cfg);
     let backbone_params: usize = blocks.iter().map(|b| b.params).sum();
@@ -104,6 +105,17 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     println!("{:<20} {:>12}", "head (rpn-obb)", report.head_params);
     println!("{:<20} {:>12}", "total", report.total_params);
     Ok(())
+}
+
+/// The head a training preset named `name` trains (`tiny` has a narrower box head than the
+/// paper's); rpn-obb's defaults for a TOML file.
+fn preset_head(name: &str) -> HeadConfig {
+    match name {
+        "paper" | "tiny" => crate::train::config::TrainConfig::from_name_or_path(name)
+            .map(|c| c.head)
+            .unwrap_or_default(),
+        _ => HeadConfig::default(),
+    }
 }
 
 /// Parameters of the rpn-obb head, counted from the shapes it requests when built (no weights
@@ -160,6 +172,16 @@ mod tests {
     use super::*;
 
     /// The shape recorder counts exactly what a real VarMap holds after building the head.
+    #[test]
+    fn the_tiny_preset_counts_the_head_it_trains() {
+        // 196,194 backbone + 1,848,927 head: the trainable tensors of a `tiny` checkpoint
+        // (docs/BENCHMARKS.md, session 4; torch_train_step.py's mirror has the same count).
+        let cfg = FusionNetConfig::from_name_or_path("tiny").unwrap();
+        let head = head_param_count(preset_head("tiny"), cfg.out_channels, cfg.stride()).unwrap();
+        assert_eq!(head, 1_848_927);
+        assert_eq!(preset_head("paper"), crate::train::config::TrainConfig::paper().head);
+    }
+
     #[test]
     fn head_count_matches_a_built_head() {
         let cfg = FusionNetConfig::tiny();
