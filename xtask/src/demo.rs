@@ -79,7 +79,7 @@ pub fn run(args: &[String]) -> Result<()> {
                 let iterations = opts.iterations.map(|n| n.to_string());
                 scope.spawn(move || -> Result<(String, f64, serde_json::Value)> {
                     let run = p(name);
-                    let log = Path::new(&p(&format!("{fusion}.log"))).to_path_buf();
+                    let log = std::path::PathBuf::from(p(&format!("{fusion}.log")));
                     let t = Instant::now();
                     let mut train = vec![
                         "train", "--data", prepared, "--data", foggy, "--config", config, "--fusion", fusion, "--out",

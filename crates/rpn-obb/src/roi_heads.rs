@@ -375,7 +375,6 @@ impl RoiHeads {
                 ip.channels
             )));
         }
-        let n = rois.dim(0)?;
         let scale = Tensor::from_vec(
             vec![1f32, 1.0, 1.0, ip.context, ip.context, 1.0],
             (1, 6),
@@ -386,9 +385,7 @@ impl RoiHeads {
             pooled: ip.pooled,
             sampling_ratio: 0,
         };
-        let pooled = roi_align_rotated(&image.detach(), &context, 1.0, cfg)?;
-        debug_assert_eq!(pooled.dim(0)?, n);
-        Ok(Some(pooled))
+        Ok(Some(roi_align_rotated(&image.detach(), &context, 1.0, cfg)?))
     }
 
     /// The RoI losses `(cls, reg)` (scalars) for `features` `(B, C, H, W)` (and the input
@@ -483,8 +480,9 @@ impl RoiHeads {
     }
 
     /// Detections per image from `features` `(B, C, H, W)` (and the input `image` for
-    /// `image_pool`) and the RPN's test-time `proposals`; `image_size` is `(height, width)`. Boxes are clipped like detectron2's (nearly horizontal
-    /// ones only), then score-thresholded, per-class NMSed and cut to `detections_per_image`.
+    /// `image_pool`) and the RPN's test-time `proposals`; `image_size` is `(height, width)`.
+    /// Boxes are clipped like detectron2's (nearly horizontal ones only), then
+    /// score-thresholded, per-class NMSed and cut to `detections_per_image`.
     pub fn detect(
         &self,
         features: &Tensor,

@@ -26,12 +26,12 @@ impl WeightAverage {
         for (name, var) in data.iter() {
             let values: Vec<f32> = var.as_tensor().to_device(&Device::Cpu)?.to_dtype(DType::F32)?.flatten_all()?.to_vec1()?;
             match self.means.get_mut(name) {
-                Some((mean, _)) if self.count > 1 => {
+                Some((mean, _)) => {
                     for (m, x) in mean.iter_mut().zip(&values) {
                         *m += (x - *m) / n;
                     }
                 }
-                _ => {
+                None => {
                     self.means.insert(name.clone(), (values, var.dims().to_vec()));
                 }
             }
