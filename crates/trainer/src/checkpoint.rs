@@ -43,11 +43,17 @@ pub fn save(
     let state_path = tmp.join(STATE_FILE);
     fs::write(&state_path, serde_json::to_vec_pretty(&state).expect("a state always serialises"))
         .map_err(write_err(&state_path))?;
+    // Everything on disk before the rename makes the folder look complete.
+    for entry in fs::read_dir(&tmp).map_err(write_err(&tmp))? {
+        let path = entry.map_err(write_err(&tmp))?.path();
+        fs::File::open(&path).and_then(|f| f.sync_all()).map_err(write_err(&path))?;
+    }
     let final_dir = checkpoints.join(&dir_name);
     if final_dir.exists() {
         fs::remove_dir_all(&final_dir).map_err(write_err(&final_dir))?;
     }
     fs::rename(&tmp, &final_dir).map_err(write_err(&final_dir))?;
+    radiate_io::atomic::sync_parent(&final_dir);
     let pointer = serde_json::json!({ "checkpoint": format!("checkpoints/{dir_name}") });
     write_atomic(&run.join(LAST_FILE), &serde_json::to_vec_pretty(&pointer).expect("JSON serialises"))?;
     Ok(final_dir)
@@ -64,4 +70,23 @@ pub fn mark_best(run: &Path, dir: &Path) -> Result<()> {
 /// Writes `bytes` to `path` atomically (`radiate_io::atomic`).
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     radiate_io::atomic::write_atomic(path, bytes).map_err(write_err(path))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn best_is_a_pointer_replaced_in_one_step() {
+        let run = tempfile::tempdir().unwrap();
+        let read =
+            || -> serde_json::Value { serde_json::from_slice(&fs::read(run.path().join(BEST_FILE)).unwrap()).unwrap() };
+        mark_best(run.path(), &run.path().join("checkpoints/iter_0000002")).unwrap();
+        assert_eq!(read()["checkpoint"], "checkpoints/iter_0000002");
+        mark_best(run.path(), &run.path().join("checkpoints/iter_0000004")).unwrap();
+        assert_eq!(read()["checkpoint"], "checkpoints/iter_0000004");
+        // No temporary file is left beside it.
+        let names: Vec<_> = fs::read_dir(run.path()).unwrap().map(|e| e.unwrap().file_name()).collect();
+        assert_eq!(names, vec![std::ffi::OsString::from(BEST_FILE)]);
+    }
 }
