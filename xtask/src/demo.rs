@@ -125,7 +125,7 @@ pub fn run(args: &[String]) -> Result<()> {
                         &["eval", "--data", prepared, "--split", "test", "--checkpoint", &run, "--out", &eval_dir],
                         &log,
                     )?;
-                    let metrics: serde_json::Value = read_json(&Path::new(&eval_dir).join("metrics.json"))?;
+                    let metrics: serde_json::Value = crate::read_json(&Path::new(&eval_dir).join("metrics.json"))?;
                     Ok((fusion.to_string(), train_seconds, metrics))
                 })
             })
@@ -175,7 +175,7 @@ pub fn run(args: &[String]) -> Result<()> {
     report.insert("modes_trained_side_by_side".into(), serde_json::json!(true));
     report.insert("train_data".into(), serde_json::json!([&prepared, &foggy]));
     // The length the runs resolved (demo.toml or --iterations), from the training summary.
-    let iterations = read_json(&Path::new(&p("run-fusion")).join("summary.json"))?["iterations"].clone();
+    let iterations = crate::read_json(&Path::new(&p("run-fusion")).join("summary.json"))?["iterations"].clone();
     report.insert("iterations".into(), iterations.clone());
     report.insert("fusion".into(), serde_json::json!("mid"));
     let mut modes = serde_json::Map::new();
@@ -215,9 +215,4 @@ pub fn run(args: &[String]) -> Result<()> {
 fn last_iteration(run: &Path) -> Option<u64> {
     let text = std::fs::read_to_string(run.join("metrics.jsonl")).ok()?;
     text.lines().rev().find_map(|l| serde_json::from_str::<serde_json::Value>(l).ok()?.get("iteration")?.as_u64())
-}
-
-fn read_json(path: &Path) -> Result<serde_json::Value> {
-    let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-    serde_json::from_str(&text).with_context(|| format!("{}: not JSON", path.display()))
 }

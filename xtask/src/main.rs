@@ -1,4 +1,4 @@
-//! Project automation: `cargo xtask prepare | train | demo | bench`, and the CUDA tasks
+//! Project automation: `cargo xtask prepare | train | demo | ablate | bench`, and the CUDA tasks
 //! `cuda-setup | cuda-check | cuda-emulate | gpu-check | gpu-dry-run` (docs/GPU.md). Thin by
 //! design: it builds the release `radfuse` binary and drives it, so heavy work never runs in a
 //! debug build.
@@ -8,6 +8,8 @@ use std::process::Command;
 
 use anyhow::{Context, Result, bail};
 
+/// `cargo xtask ablate`: the paper's experiments as one resumable study.
+mod ablate;
 /// `cargo xtask bench`: whole-pipeline speed numbers from the release binary.
 mod bench;
 /// `cargo xtask demo`: the README's main job on the embedded default dataset.
@@ -28,6 +30,8 @@ tasks:
   demo       the main job on the embedded synthetic dataset (writes target/demo/)
   prepare    prepare RADIATE (default: the synthetic dataset) into target/prepared/
   train      train (default tiny) on target/prepared/ into target/train/run/
+  ablate     the paper's experiments (fusion modes, training sets, kernel sizes) into
+             target/ablate/report.{md,json} (--quick: the 30-minute plan; docs/ABLATION.md)
   bench      whole-pipeline speed numbers into target/bench/bench.json
 
 CUDA (docs/GPU.md; no GPU needed):
@@ -46,6 +50,7 @@ fn main() -> Result<()> {
         Some("demo") => demo::run(&rest),
         Some("prepare") => prepare::run(&rest),
         Some("train") => train::run(&rest),
+        Some("ablate") => ablate::run(&rest),
         Some("bench") => bench::run(&rest),
         Some("cuda-setup") => gpu::setup(&rest),
         Some("cuda-check") => gpu::check(&rest),
@@ -123,4 +128,10 @@ pub fn run_checked(cmd: &mut Command) -> Result<()> {
         bail!("{:?} exited with {status}", cmd.get_program());
     }
     Ok(())
+}
+
+/// Reads a JSON file.
+pub fn read_json(path: &Path) -> Result<serde_json::Value> {
+    let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    serde_json::from_str(&text).with_context(|| format!("{}: not JSON", path.display()))
 }

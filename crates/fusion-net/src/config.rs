@@ -66,6 +66,9 @@ pub enum Fusion {
     /// The paper's method: additive attention after convolution blocks I and II adds the gated
     /// radar features to the radar branch; the branches are concatenated after the PFS.
     Mid,
+    /// The Lidar BEV branch alone; the radar image is not used. A diagnostic the paper does not
+    /// report: how much of the signal fusion could add the BEV carries by itself.
+    LidarOnly,
 }
 
 /// How the PFS merges its dilated depthwise outputs.

@@ -329,11 +329,12 @@ impl FusionNet {
         let bev_c = cfg.input.bev_channels;
         let main = match cfg.fusion {
             Fusion::Early => Branch::new(radar_c + bev_c, cfg, vb.pp("early"))?,
+            Fusion::LidarOnly => Branch::new(bev_c, cfg, vb.pp("lidar"))?,
             _ => Branch::new(radar_c, cfg, vb.pp("radar"))?,
         };
         let lidar = match cfg.fusion {
             Fusion::Late | Fusion::Mid => Some(Branch::new(bev_c, cfg, vb.pp("lidar"))?),
-            Fusion::RadarOnly | Fusion::Early => None,
+            Fusion::RadarOnly | Fusion::Early | Fusion::LidarOnly => None,
         };
         let gates = match cfg.fusion {
             Fusion::Mid => Some((
@@ -369,7 +370,8 @@ impl FusionNet {
 
     /// radar: (B, 3, H, W) or (B, 1, H, W) (the grey image, replicated to 3 channels here), raw
     /// 0-255 values as u8 or f32. bev: (B, 3, H, W) occupancy/height/intensity on the same grid,
-    /// raw 0-255; required for early, late and mid fusion, ignored for radar only. H and W
+    /// raw 0-255; required for early, late, mid fusion and Lidar only, ignored for radar only
+    /// (Lidar only reads the radar input's shape alone). H and W
     /// satisfy `(H - k) % s == 0` for the input block (multiples of 16 for the paper). Returns
     /// (B, out_channels, H/16, W/16). Input mistakes are errors; `train` selects BatchNorm's
     /// batch statistics (and updates the running ones).
@@ -389,6 +391,7 @@ impl FusionNet {
         let (b, _, h, w) = radar.dims4()?;
         let features = match (self.cfg.fusion, &self.lidar, &self.gates) {
             (Fusion::RadarOnly, _, _) => self.main.forward_t(&radar, train)?,
+            (Fusion::LidarOnly, _, _) => self.main.forward_t(bev.as_ref().expect("checked above"), train)?,
             (Fusion::Early, _, _) => {
                 let stacked = Tensor::cat(&[&radar, bev.as_ref().expect("checked above")], 1)?;
                 self.main.forward_t(&stacked, train)?

@@ -32,6 +32,7 @@ pub fn block_summaries(cfg: &FusionNetConfig) -> Vec<BlockSummary> {
     let mut rows = Vec::new();
     let branches: Vec<(&str, usize)> = match cfg.fusion {
         Fusion::RadarOnly => vec![("radar", cfg.input.radar_channels)],
+        Fusion::LidarOnly => vec![("lidar", cfg.input.bev_channels)],
         Fusion::Early => vec![("early", cfg.input.radar_channels + cfg.input.bev_channels)],
         Fusion::Late | Fusion::Mid => vec![("radar", cfg.input.radar_channels), ("lidar", cfg.input.bev_channels)],
     };

@@ -36,7 +36,7 @@ fn inputs(b: usize, h: usize, w: usize) -> (Tensor, Tensor) {
     (radar, bev)
 }
 
-const MODES: [Fusion; 4] = [Fusion::RadarOnly, Fusion::Early, Fusion::Late, Fusion::Mid];
+const MODES: [Fusion; 5] = [Fusion::RadarOnly, Fusion::Early, Fusion::Late, Fusion::Mid, Fusion::LidarOnly];
 
 #[test]
 fn every_fusion_mode_runs_forward_and_backward() {
@@ -187,4 +187,21 @@ fn safetensors_round_trip_keeps_outputs_and_batchnorm_statistics() {
     let loaded_mean =
         loaded_map.data().lock().unwrap()["radar.input.bn.running_mean"].as_tensor().to_vec1::<f32>().unwrap();
     assert_eq!(loaded_mean, mean);
+}
+
+#[test]
+fn single_modality_modes_ignore_the_other_input() {
+    for (fusion, change_radar) in [(Fusion::RadarOnly, false), (Fusion::LidarOnly, true)] {
+        let (_varmap, net) = build(&test_config(fusion));
+        let (radar, bev) = inputs(1, 64, 64);
+        let before = net.forward_t(&radar, Some(&bev), false).unwrap();
+        let (radar2, bev2) = if change_radar {
+            (radar.ones_like().unwrap().affine(255.0, 0.0).unwrap(), bev)
+        } else {
+            (radar, bev.zeros_like().unwrap())
+        };
+        let after = net.forward_t(&radar2, Some(&bev2), false).unwrap();
+        let diff = (before - after).unwrap().abs().unwrap().max_all().unwrap().to_scalar::<f32>().unwrap();
+        assert_eq!(diff, 0.0, "{fusion:?} reads the input it should ignore");
+    }
 }

@@ -8,18 +8,24 @@ use crate::backend::CanvasBackend;
 use crate::canvas::{Canvas, Rgb};
 
 /// One named series of (x, y) points.
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct Series {
     /// Legend label.
     pub label: String,
-    /// Points in data coordinates, drawn in order; a non-finite point breaks the line.
+    /// Points in data coordinates, drawn in order; a non-finite point (`null` in JSON) breaks
+    /// the line, and a point alone between breaks is drawn as a dot.
+    #[serde(with = "points_json")]
     pub points: Vec<(f64, f64)>,
     /// Line colour.
     pub color: Rgb,
 }
 
-/// A chart: title, axis labels, optional fixed ranges, series.
-#[derive(Clone, Debug, Default)]
+/// A chart: title, axis labels, optional fixed ranges, series. As JSON (`radfuse chart`):
+/// `{"title", "x_label", "y_label", "x_range": [a, b] | null, "y_range", "x_names": [..],
+/// "series": [{"label", "points": [[x, y] | null, ...], "color": [r, g, b]}]}`.
+#[derive(Clone, Debug, Default, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields, default)]
 pub struct Chart {
     /// Caption above the plot.
     pub title: String,
@@ -31,8 +37,27 @@ pub struct Chart {
     pub x_range: Option<(f64, f64)>,
     /// Fixed y range; derived from the data when `None`.
     pub y_range: Option<(f64, f64)>,
+    /// Names of the integer x positions 0, 1, 2, ... (a categorical axis); empty for a
+    /// numeric axis.
+    pub x_names: Vec<String>,
     /// The lines.
     pub series: Vec<Series>,
+}
+
+/// JSON form of a point list: `[x, y]` pairs, `null` for a break (JSON has no NaN).
+mod points_json {
+    use serde::{Deserialize, Deserializer, Serialize, Serializer};
+
+    pub fn serialize<S: Serializer>(points: &[(f64, f64)], s: S) -> Result<S::Ok, S::Error> {
+        let v: Vec<Option<[f64; 2]>> =
+            points.iter().map(|&(x, y)| (x.is_finite() && y.is_finite()).then_some([x, y])).collect();
+        v.serialize(s)
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Vec<(f64, f64)>, D::Error> {
+        let v: Vec<Option<[f64; 2]>> = Vec::deserialize(d)?;
+        Ok(v.into_iter().map(|p| p.map_or((f64::NAN, f64::NAN), |[x, y]| (x, y))).collect())
+    }
 }
 
 /// Colours for successive series, distinguishable on white.
@@ -54,6 +79,19 @@ impl Chart {
         self.render(width, height).save_png(path)
     }
 
+    /// The x tick label: the name of position `v` on a categorical axis (blank between
+    /// positions), the number otherwise.
+    fn x_tick(&self, v: f64) -> String {
+        if self.x_names.is_empty() {
+            return tick(v);
+        }
+        let k = v.round();
+        if (v - k).abs() > 1e-6 || k < 0.0 {
+            return String::new();
+        }
+        self.x_names.get(k as usize).cloned().unwrap_or_default()
+    }
+
     fn draw(&self, canvas: &mut Canvas) -> Result<(), Box<dyn std::error::Error + '_>> {
         let all = || self.series.iter().flat_map(|s| s.points.iter().copied());
         let (x0, x1) = self.x_range.unwrap_or_else(|| range(all().map(|p| p.0)));
@@ -73,7 +111,7 @@ impl Chart {
             .axis_desc_style(("sans-serif", 8))
             .light_line_style(RGBColor(240, 240, 240))
             .bold_line_style(RGBColor(220, 220, 220))
-            .x_label_formatter(&|v| tick(*v))
+            .x_label_formatter(&|v| self.x_tick(*v))
             .y_label_formatter(&|v| tick(*v))
             .draw()?;
         for s in &self.series {
@@ -139,6 +177,7 @@ pub fn pr_chart(r: &EvalResult) -> Chart {
         x_range: Some((0.0, 1.0)),
         y_range: Some((0.0, 1.0)),
         series,
+        ..Default::default()
     }
 }
 
@@ -230,5 +269,21 @@ mod tests {
         assert_eq!((empty.width(), empty.height()), (300, 200));
         // Too small for the margins: still a canvas, no panic.
         assert_eq!(Chart::default().render(10, 10).width(), 10);
+    }
+
+    #[test]
+    fn json_round_trips_breaks_and_names_categories() {
+        let text = r#"{"title": "t", "x_names": ["a", "b"],
+            "series": [{"label": "s", "points": [[0, 1], null, [1, 0.5]], "color": [1, 2, 3]}]}"#;
+        let chart: Chart = serde_json::from_str(text).unwrap();
+        assert!(chart.series[0].points[1].0.is_nan());
+        assert_eq!(
+            (chart.x_tick(1.0), chart.x_tick(0.5), chart.x_tick(7.0)),
+            ("b".into(), String::new(), String::new())
+        );
+        let again: Chart = serde_json::from_str(&serde_json::to_string(&chart).unwrap()).unwrap();
+        assert_eq!(again.series[0].points[2], (1.0, 0.5));
+        assert!(again.series[0].points[1].1.is_nan());
+        assert!(serde_json::from_str::<Chart>(r#"{"titel": "typo"}"#).is_err());
     }
 }

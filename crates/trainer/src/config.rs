@@ -294,6 +294,40 @@ impl TrainConfig {
         Ok(cfg)
     }
 
+    /// This config with `overrides` applied, each `dotted.key=VALUE` (detectron2's `opts`
+    /// style: `backbone.block1.kernel=11`, `solver.steps=[1000]`, `data.train_split=test`).
+    /// VALUE is read as a TOML value, or as a string when it is not one. Unknown keys and
+    /// wrong types are errors naming the override; the result is validated.
+    pub fn with_overrides(&self, overrides: &[String]) -> Result<Self> {
+        let mut table = toml::Table::try_from(self).expect("a TrainConfig always serialises");
+        for item in overrides {
+            let bad = |why: &str| TrainError::Config(format!("override {item:?}: {why}"));
+            let Some((key, raw)) = item.split_once('=') else {
+                return Err(bad("expected KEY=VALUE, e.g. backbone.block1.kernel=11"));
+            };
+            let (key, raw) = (key.trim(), raw.trim());
+            let value = match toml::from_str::<toml::Table>(&format!("v = {raw}")) {
+                Ok(mut t) => t.remove("v").expect("the document has v"),
+                Err(_) => toml::Value::String(raw.to_string()),
+            };
+            let parts: Vec<&str> = key.split('.').collect();
+            if parts.iter().any(|p| p.is_empty()) {
+                return Err(bad("the key has an empty part"));
+            }
+            let mut node = &mut table;
+            for part in &parts[..parts.len() - 1] {
+                let entry = node.entry(part.to_string()).or_insert_with(|| toml::Value::Table(toml::Table::new()));
+                node = entry.as_table_mut().ok_or_else(|| bad(&format!("{part} is a value, not a section")))?;
+            }
+            node.insert(parts[parts.len() - 1].to_string(), value);
+        }
+        let cfg: Self = toml::Value::Table(table)
+            .try_into()
+            .map_err(|e| TrainError::Config(format!("overrides {overrides:?}: {e}")))?;
+        cfg.validate()?;
+        Ok(cfg)
+    }
+
     /// The config as TOML (what `RUN/config.toml` holds).
     pub fn to_toml_string(&self) -> String {
         toml::to_string_pretty(self).expect("a TrainConfig always serialises")
@@ -365,6 +399,22 @@ mod tests {
         for cfg in [TrainConfig::paper(), TrainConfig::tiny()] {
             let back = TrainConfig::from_toml_str(&cfg.to_toml_string()).unwrap();
             assert_eq!(back, cfg);
+        }
+    }
+
+    #[test]
+    fn dotted_overrides_set_nested_values_and_refuse_unknown_keys() {
+        let tiny = TrainConfig::tiny();
+        let sets = |v: &[&str]| v.iter().map(|s| s.to_string()).collect::<Vec<_>>();
+        let cfg = tiny
+            .with_overrides(&sets(&["backbone.block1.kernel=11", "solver.steps=[5, 9]", "data.train_split=test"]))
+            .unwrap();
+        assert_eq!((cfg.backbone.block1.kernel, cfg.solver.steps.clone()), (11, vec![5, 9]));
+        assert_eq!(cfg.data.train_split, "test");
+        assert_eq!(cfg.backbone.block2.kernel, tiny.backbone.block2.kernel);
+        for bad in ["backbone.block1.kernal=11", "backbone.block1.kernel=eleven", "run.iterations=0", "nokey", "a..b=1"]
+        {
+            assert!(tiny.with_overrides(&sets(&[bad])).is_err(), "{bad} accepted");
         }
     }
 

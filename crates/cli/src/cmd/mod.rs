@@ -2,6 +2,8 @@
 
 /// `radfuse bev`: a Lidar CSV to a BEV PNG.
 pub mod bev;
+/// `radfuse chart`: a line chart from JSON to PNG.
+pub mod chart;
 /// `radfuse convert`: RADIATE annotations to COCO / DOTA / mmrotate ground truth.
 pub mod convert;
 /// `radfuse detect`: a trained model run on a raw RADIATE sequence.

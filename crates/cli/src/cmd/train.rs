@@ -32,16 +32,22 @@ pub struct Args {
     /// Total iterations. Overrides the config's run.iterations (on --resume: the new total).
     #[arg(long)]
     pub iterations: Option<usize>,
-    /// Fusion mode override: radar_only, early, late or mid.
+    /// Fusion mode override: radar_only, early, late, mid or lidar_only (the BEV branch alone, a
+    /// diagnostic the paper does not report).
     #[arg(long)]
     pub fusion: Option<String>,
     /// Seed override.
     #[arg(long)]
     pub seed: Option<u64>,
+    /// Override one config value, `dotted.key=VALUE` (a TOML value), e.g. `--set
+    /// backbone.block1.kernel=11 --set solver.steps=[1000]`; repeatable, applied after the other
+    /// flags.
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub set: Vec<String>,
     /// Continue the run in --out from its last checkpoint, exactly, with its saved config
-    /// (--iterations may change its length; --config, --fusion, --seed and --train-split are
-    /// refused).
-    #[arg(long, conflicts_with_all = ["config", "fusion", "seed", "train_split", "force"])]
+    /// (--iterations may change its length; --config, --fusion, --seed, --train-split and --set
+    /// are refused).
+    #[arg(long, conflicts_with_all = ["config", "fusion", "seed", "train_split", "force", "set"])]
     pub resume: bool,
     /// Replace the run already in --out (its checkpoints, logs and charts are deleted).
     #[arg(long)]
@@ -74,9 +80,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         }
         if let Some(f) = &args.fusion {
             let Ok(fusion) = toml::Value::String(f.clone()).try_into() else {
-                return usage!("--fusion {f:?}: expected radar_only, early, late or mid");
+                return usage!("--fusion {f:?}: expected radar_only, early, late, mid or lidar_only");
             };
             config.backbone.fusion = fusion;
+        }
+        if !args.set.is_empty() {
+            config = config.with_overrides(&args.set)?;
         }
         config.validate()?;
         if args.print_config {
