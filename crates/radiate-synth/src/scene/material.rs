@@ -1,0 +1,99 @@
+//! Surface materials and their radar and Lidar response.
+
+/// Surface kinds, with their radar and Lidar response.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum Material {
+    Building,
+    Wall,
+    Barrier,
+    Pole,
+    Vehicle,
+    Person,
+    Vegetation,
+}
+
+/// Radar and Lidar response of a material. Radar powers are in receiver-noise units at the
+/// reference range (see radar.rs); they were set so that the synthetic histograms match the real
+/// sample (docs/SYNTHETIC.md).
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct Props {
+    /// Peak return of a surface seen face-on (specular lobe, `cos(incidence)^facing_exp`).
+    pub radar_facing: f64,
+    /// Exponent of the specular lobe.
+    pub facing_exp: i32,
+    /// Diffuse return (times `cos(incidence)`).
+    pub radar_diffuse: f64,
+    /// Volume return per metre inside the object (vegetation, vehicle multipath).
+    pub radar_volume: f64,
+    /// Power extinction per metre inside the object (volume objects).
+    pub radar_extinction: f64,
+    /// Fraction of power passing behind a surface object.
+    pub radar_transmit: f64,
+    /// Lidar intensity (0-255) at normal incidence.
+    pub lidar_intensity: f64,
+    /// Probability that a Lidar beam crossing the object is returned by it.
+    pub lidar_solid: f64,
+}
+
+impl Material {
+    pub(crate) fn props(self) -> Props {
+        let base = Props {
+            radar_facing: 0.0,
+            facing_exp: 16,
+            radar_diffuse: 0.0,
+            radar_volume: 0.0,
+            radar_extinction: 0.0,
+            radar_transmit: 0.0,
+            lidar_intensity: 20.0,
+            lidar_solid: 1.0,
+        };
+        match self {
+            Material::Building => {
+                Props { radar_facing: 8000.0, facing_exp: 10, radar_diffuse: 1500.0, lidar_intensity: 22.0, ..base }
+            }
+            Material::Wall => Props {
+                radar_facing: 3000.0,
+                radar_diffuse: 300.0,
+                radar_transmit: 0.05,
+                lidar_intensity: 28.0,
+                ..base
+            },
+            Material::Barrier => Props {
+                radar_facing: 4000.0,
+                facing_exp: 30,
+                radar_diffuse: 150.0,
+                radar_transmit: 0.35,
+                lidar_intensity: 45.0,
+                ..base
+            },
+            Material::Pole => Props {
+                radar_facing: 2000.0,
+                facing_exp: 2,
+                radar_diffuse: 0.0,
+                radar_transmit: 0.3,
+                lidar_intensity: 60.0,
+                ..base
+            },
+            Material::Vehicle => Props {
+                radar_facing: 20000.0,
+                facing_exp: 6,
+                radar_diffuse: 3000.0,
+                radar_volume: 2500.0,
+                radar_extinction: 0.35,
+                radar_transmit: 0.1,
+                lidar_intensity: 18.0,
+                ..base
+            },
+            Material::Person => Props { radar_diffuse: 80.0, radar_transmit: 0.6, lidar_intensity: 14.0, ..base },
+            Material::Vegetation => Props {
+                radar_diffuse: 150.0,
+                radar_volume: 1000.0,
+                radar_extinction: 0.1,
+                radar_transmit: 1.0,
+                lidar_intensity: 30.0,
+                lidar_solid: 0.55,
+                ..base
+            },
+        }
+    }
+}

@@ -1,0 +1,87 @@
+//! Tests of the synthetic world: ray casting, placement, overlaps and the scenarios.
+
+use super::*;
+use rand::SeedableRng;
+
+#[test]
+fn rect_intersection_face_on() {
+    let s = Solid::new(
+        Shape::Rect { c: [10.0, 0.0], yaw: 0.0, half_len: 1.0, half_wid: 2.0 },
+        0.0,
+        1.0,
+        Material::Wall,
+        1.0,
+    );
+    let (d_in, d_out, cos_in) = s.intersect([0.0, 0.0], [1.0, 0.0]).unwrap();
+    assert!((d_in - 9.0).abs() < 1e-12 && (d_out - 11.0).abs() < 1e-12 && (cos_in - 1.0).abs() < 1e-12);
+    assert!(s.intersect([0.0, 0.0], [0.0, 1.0]).is_none());
+}
+
+#[test]
+fn disc_intersection() {
+    let s = Solid::new(Shape::Disc { c: [0.0, 5.0], r: 1.0 }, 0.0, 1.0, Material::Pole, 1.0);
+    let (d_in, d_out, cos_in) = s.intersect([0.0, 0.0], [0.0, 1.0]).unwrap();
+    assert!((d_in - 4.0).abs() < 1e-12 && (d_out - 6.0).abs() < 1e-12 && (cos_in - 1.0).abs() < 1e-12);
+}
+
+#[test]
+fn path_follows_heading_and_lateral_is_left() {
+    let path = Path::new([0.0, 0.0], -10.0, 10.0, |_| FRAC_PI_2);
+    let (p, h) = path.at(5.0, 2.0);
+    // Heading north: 5 m north, 2 m to the left = west.
+    assert!((p[0] + 2.0).abs() < 1e-9 && (p[1] - 5.0).abs() < 1e-9 && (h - FRAC_PI_2).abs() < 1e-12);
+    let (s, lat) = path.project([-2.0, 5.0]);
+    assert!((s - 5.0).abs() < 1e-9 && (lat - 2.0).abs() < 1e-9);
+}
+
+#[test]
+fn rect_overlap_test() {
+    let a = ([0.0, 0.0], 0.0, 2.0, 1.0);
+    assert!(rects_overlap(a, ([3.5, 0.0], 0.0, 2.0, 1.0)));
+    assert!(!rects_overlap(a, ([4.5, 0.0], 0.0, 2.0, 1.0)));
+    // Rotated by 90 degrees: half length 2 now runs along y.
+    assert!(!rects_overlap(a, ([3.5, 0.0], FRAC_PI_2, 2.0, 1.0)));
+    assert!(rects_overlap(a, ([2.8, 0.0], FRAC_PI_2, 2.0, 1.0)));
+    assert!(!rects_overlap(a, ([0.0, 2.5], 0.0, 2.0, 1.0)));
+    assert!(rects_overlap(a, ([0.0, 2.5], FRAC_PI_2, 2.0, 1.0)));
+}
+
+#[test]
+fn moving_tracks_never_overlap() {
+    for seed in 0..4 {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let w = build(Scenario::Suburban, RoadKind::Junction, 12.0, &mut rng);
+        assert!(w.tracks.iter().any(|t| matches!(t.motion, Motion::Lane { road: 1, .. })));
+        for step in 0..120 {
+            let t = step as f64 * 0.1;
+            for (i, a) in w.tracks.iter().enumerate() {
+                for b in &w.tracks[i + 1..] {
+                    let (pa, pb) = (a.pose(t, &w.roads).0, b.pose(t, &w.roads).0);
+                    // Circles inscribed in the footprints must never intersect.
+                    let min_gap = 0.5 * (a.width.min(a.length) + b.width.min(b.length));
+                    assert!(
+                        (pa[0] - pb[0]).hypot(pa[1] - pb[1]) >= min_gap,
+                        "seed {seed}: {:?} and {:?} overlap at t = {t}",
+                        a.class,
+                        b.class
+                    );
+                }
+            }
+        }
+    }
+}
+
+#[test]
+fn every_scenario_builds_with_tracks() {
+    for (scenario, kind) in [
+        (Scenario::City, RoadKind::Curve),
+        (Scenario::Junction, RoadKind::Junction),
+        (Scenario::Motorway, RoadKind::Straight),
+        (Scenario::Suburban, RoadKind::Junction),
+    ] {
+        let mut rng = ChaCha8Rng::seed_from_u64(7);
+        let w = build(scenario, kind, 5.0, &mut rng);
+        assert!(!w.tracks.is_empty(), "{scenario:?}");
+        assert!(w.solids.len() > 20, "{scenario:?}: {} solids", w.solids.len());
+    }
+}
