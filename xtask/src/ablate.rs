@@ -63,7 +63,7 @@ fn parse(args: &[String]) -> Result<Plan> {
         Plan {
             name: "quick".into(),
             seeds: vec![0],
-            iterations: 150,
+            iterations: 300,
             kernels: vec![3, 5, 7, 9, 11],
             studies: vec!["fusion".into(), "kernel".into()],
             sequences: 8,
@@ -78,7 +78,7 @@ fn parse(args: &[String]) -> Result<Plan> {
         Plan {
             name: "default".into(),
             seeds: vec![0, 1],
-            iterations: 700,
+            iterations: 800,
             kernels: vec![3, 5, 7, 9, 11, 13, 15],
             studies: vec!["fusion".into(), "kernel".into()],
             sequences: 8,
@@ -494,11 +494,13 @@ fn claims(report: &Value) -> Value {
         let Some(values) = values else { return json!({"claim": name, "train_set": set, "status": "not run"}) };
         let holds = values.windows(2).all(|w| w[0].0 < w[1].0);
         let separated = values.windows(2).all(|w| w[1].0 - w[0].0 > w[0].1.max(w[1].1));
+        // One seed has no spread to compare against.
+        let seeded = chain.iter().all(|m| report["fusion"][*m][set]["seeds"].as_array().is_some_and(|s| s.len() >= 2));
         let means: Vec<String> = values.iter().map(|v| format!("{:.4}", v.0)).collect();
         json!({
             "claim": name, "train_set": set,
             "status": if holds { "reproduced" } else { "not reproduced" },
-            "beyond_seed_spread": holds && separated,
+            "beyond_seed_spread": if seeded { json!(holds && separated) } else { Value::Null },
             "means": means.join(" / "),
         })
     };
@@ -638,13 +640,14 @@ fn plots(bin: &Path, out: &Path, report: &Value) -> Result<()> {
             .enumerate()
             .map(|(x, m)| report["fusion"][*m][*set]["ap50_mean"].as_f64().map(|v| (x as f64, 100.0 * v)))
             .collect();
-        series.push(json!({"label": format!("radfuse, {set}"), "points": dots(ours), "color": palette[k]}));
+        let short = if *set == "good_weather" { "good" } else { "good+bad" };
+        series.push(json!({"label": format!("ours, {short}"), "points": dots(ours), "color": palette[k]}));
         let theirs = MODES
             .iter()
             .enumerate()
             .map(|(x, m)| report["paper"]["fusion"][*m][*set].as_f64().map(|v| (x as f64 + 0.15, 100.0 * v)))
             .collect();
-        series.push(json!({"label": format!("paper, {set}"), "points": dots(theirs), "color": palette[k + 2]}));
+        series.push(json!({"label": format!("paper, {short}"), "points": dots(theirs), "color": palette[k + 2]}));
     }
     let fusion = json!({
         "title": "AP50 by fusion mode (test split)", "x_label": "fusion mode", "y_label": "AP50 (%)",
@@ -660,7 +663,8 @@ fn plots(bin: &Path, out: &Path, report: &Value) -> Result<()> {
     let mut mean: Vec<(f64, f64)> =
         rows.iter().filter_map(|(k, v)| Some((*k, 100.0 * v["ap50_mean"].as_f64()?))).collect();
     mean.sort_by(|a, b| a.0.total_cmp(&b.0));
-    kernel_series.push(json!({"label": "mean over seeds", "points": mean.iter().map(|p| json!([p.0, p.1])).collect::<Vec<_>>(), "color": palette[0]}));
+    let top = mean.iter().map(|p| p.1).fold(1.0f64, f64::max);
+    kernel_series.push(json!({"label": "mean", "points": mean.iter().map(|p| json!([p.0, p.1])).collect::<Vec<_>>(), "color": palette[0]}));
     let seeds: Vec<Option<(f64, f64)>> = rows
         .iter()
         .flat_map(|(k, v)| {
@@ -670,7 +674,7 @@ fn plots(bin: &Path, out: &Path, report: &Value) -> Result<()> {
     kernel_series.push(json!({"label": "one seed", "points": dots(seeds), "color": palette[1]}));
     let kernel = json!({
         "title": "AP50 by depthwise kernel size (mid fusion)", "x_label": "kernel", "y_label": "AP50 (%)",
-        "series": kernel_series,
+        "y_range": [0.0, (top * 1.15).min(100.0)], "series": kernel_series,
     });
     for (name, spec) in [("fusion", fusion), ("kernel", kernel)] {
         let spec_path = out.join(format!("{name}-chart.json"));
