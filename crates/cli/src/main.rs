@@ -38,6 +38,8 @@ enum Command {
     Convert(cmd::convert::Args),
     /// Print the backbone's blocks with parameters, output shapes and FLOPs (--json for JSON).
     Model(cmd::model::Args),
+    /// Diagnose a trained model: attention gates on and off objects, anchor coverage, recall by size.
+    Analyze(cmd::analyze::Args),
     /// Draw a line chart described in JSON (render::Chart) as PNG.
     Chart(cmd::chart::Args),
 }
@@ -62,6 +64,7 @@ fn main() -> ExitCode {
         Command::Detect(args) => cmd::detect::run(args),
         Command::Eval(args) => cmd::eval::run(args),
         Command::Model(args) => cmd::model::run(args),
+        Command::Analyze(args) => cmd::analyze::run(args),
         Command::Chart(args) => cmd::chart::run(args),
         Command::Convert(args) => cmd::convert::run(args),
     };

@@ -143,6 +143,21 @@ fn resume_is_exact_and_checkpoints_serve_eval_and_detect() {
         serde_json::from_slice(&std::fs::read(root.join("det/detections_radiate.json")).unwrap()).unwrap();
     assert_eq!(det["frames"].as_array().unwrap().len(), 3);
     assert!(root.join("det/frames/000001.png").is_file());
+
+    // And analyze: gate values on and off objects (the run is mid fusion), anchor coverage and
+    // recall for every box of the split, by size.
+    radfuse(&["analyze", "--data", &p("prep"), "--split", "test", "--checkpoint", &full_run, "--out", &p("an.json")]);
+    let an: serde_json::Value = serde_json::from_slice(&std::fs::read(root.join("an.json")).unwrap()).unwrap();
+    let gate = &an["gates"]["all"]["gate1"];
+    let cells = gate["on_object"]["cells"].as_u64().unwrap() + gate["off_object"]["cells"].as_u64().unwrap();
+    let hist: u64 = gate["off_object"]["histogram"].as_array().unwrap().iter().map(|v| v.as_u64().unwrap()).sum();
+    assert!(cells > 0 && hist == gate["off_object"]["cells"].as_u64().unwrap(), "{gate}");
+    let boxes: u64 =
+        an["anchor_coverage"]["bins"].as_array().unwrap().iter().map(|b| b["boxes"].as_u64().unwrap()).sum();
+    let gt = metrics["per_class"]["vehicle"]["n_gt"].as_u64().unwrap();
+    assert_eq!(boxes, gt, "anchor coverage counts every box once");
+    let recalled: u64 = an["recall_by_size"].as_array().unwrap().iter().map(|b| b["boxes"].as_u64().unwrap()).sum();
+    assert_eq!(recalled, gt);
 }
 
 #[test]

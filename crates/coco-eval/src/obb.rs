@@ -65,6 +65,23 @@ impl Obb {
         [(p[0].x, p[0].y), (p[1].x, p[1].y), (p[2].x, p[2].y), (p[3].x, p[3].y)]
     }
 
+    /// Whether the point `(x, y)` lies inside the box or on its border.
+    pub fn contains(&self, x: f32, y: f32) -> bool {
+        let c = self.corners();
+        let mut sign = 0.0f32;
+        for k in 0..4 {
+            let (a, b) = (c[k], c[(k + 1) % 4]);
+            let cross = (b.0 - a.0) * (y - a.1) - (b.1 - a.1) * (x - a.0);
+            if cross != 0.0 {
+                if sign != 0.0 && cross.signum() != sign {
+                    return false;
+                }
+                sign = cross.signum();
+            }
+        }
+        true
+    }
+
     /// Area `w * h` (what detectron2 compares against its 1e-14 threshold).
     pub fn area(&self) -> f32 {
         self.w * self.h
@@ -823,6 +840,26 @@ mod tests {
 
     fn obb(cx: f32, cy: f32, w: f32, h: f32, a: f32) -> Obb {
         Obb::new(cx, cy, w, h, a)
+    }
+
+    #[test]
+    fn contains_follows_the_rotation() {
+        // A 2 x 10 box turned 90 degrees lies along x.
+        let b = obb(0.0, 0.0, 2.0, 10.0, 90.0);
+        assert!(b.contains(4.0, 0.5) && b.contains(0.0, 0.0) && b.contains(5.0, 1.0));
+        assert!(!b.contains(0.5, 4.0) && !b.contains(5.5, 0.0));
+        // At any angle, each edge's midpoint pulled 1% towards the centre is inside, pushed 1%
+        // out is outside.
+        for angle in [0.0, 17.0, 45.0, 123.0, 271.0] {
+            let d = obb(3.0, -2.0, 2.0, 10.0, angle);
+            let c = d.corners();
+            for k in 0..4 {
+                let (a, b) = (c[k], c[(k + 1) % 4]);
+                let m = ((a.0 + b.0) / 2.0 - 3.0, (a.1 + b.1) / 2.0 + 2.0);
+                assert!(d.contains(3.0 + 0.99 * m.0, -2.0 + 0.99 * m.1), "angle {angle} edge {k}");
+                assert!(!d.contains(3.0 + 1.01 * m.0, -2.0 + 1.01 * m.1), "angle {angle} edge {k}");
+            }
+        }
     }
 
     fn check_iou(a: Obb, b: Obb, expected: f32) {

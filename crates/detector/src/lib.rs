@@ -19,6 +19,8 @@
 //! # Ok(()) }
 //! ```
 
+/// Diagnostics: attention-gate values, anchor coverage and recall by object size.
+pub mod analysis;
 /// The checkpoint format and reading checkpoints back.
 pub mod checkpoint;
 /// `cpu` / `cuda:N` device names.

@@ -422,6 +422,24 @@ impl FusionNet {
         Ok(out)
     }
 
+    /// The attention gates' values for mid fusion, in inference mode: `alpha` after block I and
+    /// after block II, each (B, 1, H/16, W/16) in (0, 1), cell (i, j) covering input pixels
+    /// `[16 j, 16 j + 16) x [16 i, 16 i + 16)`. `None` for the other fusion modes, which have no
+    /// gates. Inputs as for [`FusionNet::forward_t`].
+    pub fn gate_maps(&self, radar: &Tensor, bev: &Tensor) -> Result<Option<(Tensor, Tensor)>> {
+        let (Some(lidar), Some((gate1, gate2))) = (&self.lidar, &self.gates) else { return Ok(None) };
+        let radar = self.prepare("radar", radar, true)?;
+        let bev = self.prepare("bev", bev, false)?;
+        let r = self.main.stage1(&radar, false)?;
+        let l = lidar.stage1(&bev, false)?;
+        let alpha1 = gate1.alpha(&r, &l)?;
+        let r = gate1.forward(&r, &l)?;
+        let r = self.main.stage2(&r, false)?;
+        let l = lidar.stage2(&l, false)?;
+        let alpha2 = gate2.alpha(&r, &l)?;
+        Ok(Some((alpha1, alpha2)))
+    }
+
     /// Checks a user input (B, C, H, W), converts it to f32 and normalises it.
     fn prepare(&self, what: &str, x: &Tensor, is_radar: bool) -> Result<Tensor> {
         let dims = x.dims();

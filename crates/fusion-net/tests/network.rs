@@ -205,3 +205,17 @@ fn single_modality_modes_ignore_the_other_input() {
         assert_eq!(diff, 0.0, "{fusion:?} reads the input it should ignore");
     }
 }
+
+#[test]
+fn gate_maps_are_the_mid_gates_and_absent_elsewhere() {
+    let (_varmap, net) = build(&test_config(Fusion::Mid));
+    let (radar, bev) = inputs(2, 64, 64);
+    let (a1, a2) = net.gate_maps(&radar, &bev).unwrap().expect("mid fusion has gates");
+    assert_eq!((a1.dims(), a2.dims()), ([2, 1, 4, 4].as_slice(), [2, 1, 4, 4].as_slice()));
+    for a in [a1, a2] {
+        let v = a.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+        assert!(v.iter().all(|x| *x > 0.0 && *x < 1.0), "{v:?}");
+    }
+    let (_varmap, late) = build(&test_config(Fusion::Late));
+    assert!(late.gate_maps(&radar, &bev).unwrap().is_none());
+}

@@ -1,5 +1,7 @@
 //! The subcommands of `radfuse`, one module each, and the exit-code policy they share.
 
+/// `radfuse analyze`: gate values, anchor coverage and recall by size of a trained model.
+pub mod analyze;
 /// `radfuse bev`: a Lidar CSV to a BEV PNG.
 pub mod bev;
 /// `radfuse chart`: a line chart from JSON to PNG.
