@@ -60,6 +60,7 @@ pub fn gate_statistics(det: &Detector, dataset: &PreparedDataset, indices: &[usi
     // (weather, gate, on object) -> values
     let mut stats: BTreeMap<(String, usize, bool), Values> = BTreeMap::new();
     for &i in indices {
+        dataset.verify_frame(i)?;
         let f = dataset.frame(i);
         let (radar, bev) = det.inputs(f.radar, f.bev, 1, h, w)?;
         let bev = bev.expect("mid fusion reads the BEV");

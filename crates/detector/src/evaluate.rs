@@ -24,7 +24,8 @@ pub struct Inference {
     pub fps: f64,
 }
 
-/// Runs the detector on whole prepared frames, `batch` at a time.
+/// Runs the detector on whole prepared frames, `batch` at a time, each record checked against
+/// its checksum first.
 pub fn infer(det: &Detector, dataset: &PreparedDataset, indices: &[usize], batch: usize) -> Result<Inference> {
     let grid = dataset.grid();
     let (w, h) = (grid.width as usize, grid.height as usize);
@@ -34,6 +35,7 @@ pub fn infer(det: &Detector, dataset: &PreparedDataset, indices: &[usize], batch
         let mut radar = Vec::with_capacity(chunk.len() * w * h);
         let mut bev = Vec::with_capacity(chunk.len() * 3 * w * h);
         for &i in chunk {
+            dataset.verify_frame(i)?;
             let f = dataset.frame(i);
             radar.extend_from_slice(f.radar);
             bev.extend_from_slice(f.bev);

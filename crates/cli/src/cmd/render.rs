@@ -99,6 +99,7 @@ fn run_prepared(args: &Args, view: Option<(Crop, u32)>) -> anyhow::Result<()> {
             ds.len()
         );
     }
+    ds.verify_frame(index)?;
     let frame = ds.frame(index);
     let canvas = draw_prepared_frame(&frame, ds.grid(), view, !args.no_boxes);
     canvas.save_png(&args.out).with_context(|| format!("writing {}", args.out.display()))?;
