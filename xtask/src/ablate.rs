@@ -43,6 +43,8 @@ struct Plan {
     jobs: usize,
     /// Start over when OUT holds a study with another plan.
     fresh: bool,
+    /// Write the report from the runs already finished; run nothing.
+    report_only: bool,
 }
 
 impl Plan {
@@ -73,6 +75,7 @@ fn parse(args: &[String]) -> Result<Plan> {
             out: root.join("target").join("ablate"),
             jobs: 2,
             fresh: false,
+            report_only: false,
         }
     } else {
         Plan {
@@ -88,6 +91,7 @@ fn parse(args: &[String]) -> Result<Plan> {
             out: root.join("target").join("ablate"),
             jobs: 2,
             fresh: false,
+            report_only: false,
         }
     };
     let mut it = args.iter();
@@ -99,6 +103,7 @@ fn parse(args: &[String]) -> Result<Plan> {
         match a.as_str() {
             "--quick" => {}
             "--fresh" => p.fresh = true,
+            "--report-only" => p.report_only = true,
             "--seeds" => p.seeds = (0..number("--seeds", value("--seeds")?)? as u64).collect(),
             "--iterations" => p.iterations = number("--iterations", value("--iterations")?)?,
             "--sequences" => p.sequences = number("--sequences", value("--sequences")?)?,
@@ -123,7 +128,7 @@ fn parse(args: &[String]) -> Result<Plan> {
             other => bail!(
                 "ablate: unknown option {other:?} (--quick, --seeds N, --iterations N, --kernels 3,5,..., --only \
                  fusion|kernel, --config PRESET|FILE, --data PREPARED, --out DIR, --jobs N, --sequences N, --frames N, \
-                 --fresh)"
+                 --fresh, --report-only)"
             ),
         }
     }
@@ -197,7 +202,15 @@ pub fn run(args: &[String]) -> Result<()> {
         plan.jobs,
         plan.out.display()
     );
-    let queue = Mutex::new(all.clone().into_iter().enumerate().rev().collect::<Vec<_>>());
+    let todo: Vec<(usize, Cell)> = all
+        .iter()
+        .cloned()
+        .enumerate()
+        .filter(|(_, c)| !plan.report_only || plan.out.join("runs").join(c.id()).join("eval/metrics.json").is_file())
+        .rev()
+        .collect();
+    let not_run: Vec<String> = all.iter().map(Cell::id).filter(|id| !todo.iter().any(|(_, c)| &c.id() == id)).collect();
+    let queue = Mutex::new(todo);
     let results: Mutex<BTreeMap<String, Value>> = Mutex::new(BTreeMap::new());
     let failures: Mutex<Vec<String>> = Mutex::new(Vec::new());
     std::thread::scope(|scope| {
@@ -239,6 +252,7 @@ pub fn run(args: &[String]) -> Result<()> {
         "sequences": plan.sequences, "frames": plan.frames, "kernel_study": {"mode": KERNEL_MODE, "train_set": KERNEL_SET},
     });
     report["failed"] = json!(failures);
+    report["not_run"] = json!(not_run);
     report["seconds"] = json!(started.elapsed().as_secs_f64());
     let path = plan.out.join("report.json");
     std::fs::write(&path, serde_json::to_vec_pretty(&report)?)
@@ -613,6 +627,13 @@ fn markdown(report: &Value) -> String {
             c["status"].as_str().unwrap_or(""),
             c["beyond_seed_spread"].as_bool().map_or("-", |b| if b { "yes" } else { "no" }),
             c["means"].as_str().unwrap_or("-")
+        ));
+    }
+    if let Some(n) = report["not_run"].as_array().filter(|n| !n.is_empty()) {
+        md.push_str(&format!(
+            "\n{} runs of the plan were not run yet (report.json `not_run`; `--report-only` wrote this report from the \
+             finished ones); their cells average the seeds that did run.\n",
+            n.len()
         ));
     }
     if let Some(f) = report["failed"].as_array().filter(|f| !f.is_empty()) {
