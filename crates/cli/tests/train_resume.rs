@@ -158,6 +158,10 @@ fn resume_is_exact_and_checkpoints_serve_eval_and_detect() {
     assert_eq!(boxes, gt, "anchor coverage counts every box once");
     let recalled: u64 = an["recall_by_size"].as_array().unwrap().iter().map(|b| b["boxes"].as_u64().unwrap()).sum();
     assert_eq!(recalled, gt);
+    let signal = &an["sensor_signal"]["all"];
+    assert_eq!(signal["boxes"].as_u64().unwrap(), gt);
+    let seen = signal["lidar_seen_share"].as_f64().unwrap();
+    assert!((0.0..=1.0).contains(&seen) && signal["radar_contrast"].as_f64().unwrap() > 0.0, "{signal}");
 }
 
 #[test]

@@ -164,6 +164,78 @@ pub fn recall_by_size(dataset: &PreparedDataset, inference: &Inference) -> Value
     Value::Array(bins)
 }
 
+/// What each sensor shows of the annotated objects, per weather: the share of boxes with at
+/// least one occupied BEV cell inside (the Lidar saw the object), the mean number of occupied
+/// cells per box, and the radar's mean intensity inside the boxes against the whole image
+/// (the contrast a detector works with). Read from the prepared planes, no model involved.
+pub fn sensor_signal(dataset: &PreparedDataset, indices: &[usize]) -> Result<Value> {
+    let grid = dataset.grid();
+    let (w, h) = (grid.width as usize, grid.height as usize);
+    #[derive(Default)]
+    struct Acc {
+        boxes: u64,
+        seen: u64,
+        occupied: u64,
+        inside_sum: f64,
+        inside_px: u64,
+        image_sum: f64,
+        image_px: u64,
+    }
+    let mut acc: BTreeMap<String, Acc> = BTreeMap::new();
+    for &i in indices {
+        dataset.verify_frame(i)?;
+        let f = dataset.frame(i);
+        let occupancy = &f.bev[..w * h];
+        let image_sum: f64 = f.radar.iter().map(|&v| f64::from(v)).sum();
+        for weather in [f.meta.weather.as_str(), "all"] {
+            let a = acc.entry(weather.to_string()).or_default();
+            a.image_sum += image_sum;
+            a.image_px += (w * h) as u64;
+        }
+        for o in &f.meta.objects {
+            let b = Obb::new(o.cx as f32, o.cy as f32, o.w as f32, o.h as f32, o.angle as f32);
+            let [x0, y0, x1, y1] = b.hull();
+            let (mut occ, mut sum, mut px) = (0u64, 0f64, 0u64);
+            for row in (y0.floor().max(0.0) as usize)..(y1.ceil().max(0.0) as usize).min(h) {
+                for col in (x0.floor().max(0.0) as usize)..(x1.ceil().max(0.0) as usize).min(w) {
+                    if b.contains(col as f32 + 0.5, row as f32 + 0.5) {
+                        let k = row * w + col;
+                        occ += u64::from(occupancy[k] != 0);
+                        sum += f64::from(f.radar[k]);
+                        px += 1;
+                    }
+                }
+            }
+            for weather in [f.meta.weather.as_str(), "all"] {
+                let a = acc.entry(weather.to_string()).or_default();
+                a.boxes += 1;
+                a.seen += u64::from(occ > 0);
+                a.occupied += occ;
+                a.inside_sum += sum;
+                a.inside_px += px;
+            }
+        }
+    }
+    let out: serde_json::Map<String, Value> = acc
+        .into_iter()
+        .map(|(weather, a)| {
+            let boxes = a.boxes.max(1) as f64;
+            let inside = a.inside_sum / a.inside_px.max(1) as f64;
+            let image = a.image_sum / a.image_px.max(1) as f64;
+            (
+                weather,
+                json!({
+                    "boxes": a.boxes, "lidar_seen_share": a.seen as f64 / boxes,
+                    "lidar_cells_per_box": a.occupied as f64 / boxes,
+                    "radar_mean_in_boxes": inside, "radar_mean_image": image,
+                    "radar_contrast": if image > 0.0 { json!(inside / image) } else { Value::Null },
+                }),
+            )
+        })
+        .collect();
+    Ok(Value::Object(out))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

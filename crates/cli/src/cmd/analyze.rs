@@ -1,6 +1,6 @@
 //! `radfuse analyze`: diagnostics of a trained model on a prepared split (the `detector`
 //! crate's `analysis`): attention-gate values on and off objects per weather, anchor coverage
-//! and recall by object size (docs/FUSION_ANALYSIS.md).
+//! and recall by object size, and what each sensor shows of the objects (docs/FUSION_ANALYSIS.md).
 
 use std::path::PathBuf;
 
@@ -50,9 +50,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let anchors = analysis::anchor_coverage(&cfg.head.rpn.anchors, det.backbone.stride(), &dataset, &frames);
     let inference = evaluate::infer(&det, &dataset, &frames, cfg.data.batch_size)?;
     let recall = analysis::recall_by_size(&dataset, &inference);
+    let signal = analysis::sensor_signal(&dataset, &frames)?;
     let report = json!({
         "checkpoint": ckpt.dir.display().to_string(), "split": split, "frames": frames.len(),
         "fusion": cfg.backbone.fusion, "gates": gates, "anchor_coverage": anchors, "recall_by_size": recall,
+        "sensor_signal": signal,
     });
     write_output(&args.out, &serde_json::to_vec_pretty(&report)?)?;
     println!("{} on {split} ({} frames) -> {}", ckpt.dir.display(), frames.len(), args.out.display());
@@ -66,6 +68,14 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             100.0 * b["share_best_iou_0.5"].as_f64().unwrap_or(f64::NAN),
             r.and_then(|r| r["recall_0.3"].as_f64()).unwrap_or(f64::NAN),
             r.and_then(|r| r["recall_0.5"].as_f64()).unwrap_or(f64::NAN),
+        );
+    }
+    for (weather, v) in report["sensor_signal"].as_object().into_iter().flatten() {
+        println!(
+            "  {weather:>8}: Lidar sees {:.0}% of boxes ({:.1} cells each), radar contrast in boxes {:.2}x",
+            100.0 * v["lidar_seen_share"].as_f64().unwrap_or(f64::NAN),
+            v["lidar_cells_per_box"].as_f64().unwrap_or(f64::NAN),
+            v["radar_contrast"].as_f64().unwrap_or(f64::NAN)
         );
     }
     if let Some(g) = report["gates"].as_object() {
