@@ -34,6 +34,10 @@ pub struct Args {
     /// Device: cpu or cuda:N.
     #[arg(long, default_value = "cpu")]
     pub device: String,
+    /// Also measure anchor coverage for these anchor sizes (pixels, comma-separated, e.g.
+    /// `8,16,24,32,64`), keeping the run's ratios and angles: what another anchor set would reach.
+    #[arg(long, value_delimiter = ',')]
+    pub anchor_sizes: Vec<f32>,
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
@@ -48,12 +52,21 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let det = ckpt.load_detector(&detector::parse_device(&args.device)?)?;
     let gates = analysis::gate_statistics(&det, &dataset, &frames)?;
     let anchors = analysis::anchor_coverage(&cfg.head.rpn.anchors, det.backbone.stride(), &dataset, &frames);
+    let alternative = if args.anchor_sizes.is_empty() {
+        serde_json::Value::Null
+    } else {
+        let mut other = cfg.head.rpn.anchors.clone();
+        other.sizes = args.anchor_sizes.clone();
+        other.validate().map_err(|e| anyhow::Error::new(crate::cmd::UsageError(format!("--anchor-sizes: {e}"))))?;
+        analysis::anchor_coverage(&other, det.backbone.stride(), &dataset, &frames)
+    };
     let inference = evaluate::infer(&det, &dataset, &frames, cfg.data.batch_size)?;
     let recall = analysis::recall_by_size(&dataset, &inference);
     let signal = analysis::sensor_signal(&dataset, &frames)?;
     let report = json!({
         "checkpoint": ckpt.dir.display().to_string(), "split": split, "frames": frames.len(),
-        "fusion": cfg.backbone.fusion, "gates": gates, "anchor_coverage": anchors, "recall_by_size": recall,
+        "fusion": cfg.backbone.fusion, "gates": gates, "anchor_coverage": anchors, "anchor_coverage_alternative": alternative,
+        "recall_by_size": recall,
         "sensor_signal": signal,
     });
     write_output(&args.out, &serde_json::to_vec_pretty(&report)?)?;
@@ -68,6 +81,15 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             100.0 * b["share_best_iou_0.5"].as_f64().unwrap_or(f64::NAN),
             r.and_then(|r| r["recall_0.3"].as_f64()).unwrap_or(f64::NAN),
             r.and_then(|r| r["recall_0.5"].as_f64()).unwrap_or(f64::NAN),
+        );
+    }
+    for b in report["anchor_coverage_alternative"]["bins"].as_array().into_iter().flatten() {
+        println!(
+            "  with anchors {:?}: area {:>9} px2: best anchor IoU {:.3} (>=0.5: {:.0}%)",
+            args.anchor_sizes,
+            b["area_px2"].as_str().unwrap_or("?"),
+            b["mean_best_iou"].as_f64().unwrap_or(f64::NAN),
+            100.0 * b["share_best_iou_0.5"].as_f64().unwrap_or(f64::NAN),
         );
     }
     for (weather, v) in report["sensor_signal"].as_object().into_iter().flatten() {
