@@ -152,6 +152,7 @@ fn resume_is_exact_and_checkpoints_serve_eval_and_detect() {
     let cells = gate["on_object"]["cells"].as_u64().unwrap() + gate["off_object"]["cells"].as_u64().unwrap();
     let hist: u64 = gate["off_object"]["histogram"].as_array().unwrap().iter().map(|v| v.as_u64().unwrap()).sum();
     assert!(cells > 0 && hist == gate["off_object"]["cells"].as_u64().unwrap(), "{gate}");
+    assert!(an["gates_with_blank_lidar"]["all"]["gate2"]["on_object"]["mean"].is_number());
     let boxes: u64 =
         an["anchor_coverage"]["bins"].as_array().unwrap().iter().map(|b| b["boxes"].as_u64().unwrap()).sum();
     let gt = metrics["per_class"]["vehicle"]["n_gt"].as_u64().unwrap();

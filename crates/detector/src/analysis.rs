@@ -49,8 +49,14 @@ impl Values {
 
 /// The mid-fusion gates' values (`alpha`, docs/FUSION_NET.md) over `indices`, per weather and
 /// in all: for each gate the cells on an object (a cell whose centre lies in an annotated box,
-/// or that holds a box's centre) and the others. `None` when the model has no gates.
-pub fn gate_statistics(det: &Detector, dataset: &PreparedDataset, indices: &[usize]) -> Result<Option<Value>> {
+/// or that holds a box's centre) and the others. With `blank_lidar` the BEV planes are zeroed
+/// first (what the gates compute from the radar alone). `None` when the model has no gates.
+pub fn gate_statistics(
+    det: &Detector,
+    dataset: &PreparedDataset,
+    indices: &[usize],
+    blank_lidar: bool,
+) -> Result<Option<Value>> {
     if det.backbone.config().fusion != fusion_net::Fusion::Mid {
         return Ok(None);
     }
@@ -64,6 +70,7 @@ pub fn gate_statistics(det: &Detector, dataset: &PreparedDataset, indices: &[usi
         let f = dataset.frame(i);
         let (radar, bev) = det.inputs(f.radar, f.bev, 1, h, w)?;
         let bev = bev.expect("mid fusion reads the BEV");
+        let bev = if blank_lidar { bev.zeros_like()? } else { bev };
         let Some((a1, a2)) = det.backbone.gate_maps(&radar, &bev)? else { return Ok(None) };
         let boxes: Vec<Obb> = f
             .meta

@@ -50,7 +50,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let split = args.split.clone().unwrap_or_else(|| cfg.data.eval_split.clone());
     let frames = dataset.split_frames(&split, false)?;
     let det = ckpt.load_detector(&detector::parse_device(&args.device)?)?;
-    let gates = analysis::gate_statistics(&det, &dataset, &frames)?;
+    let gates = analysis::gate_statistics(&det, &dataset, &frames, false)?;
+    let gates_blank = analysis::gate_statistics(&det, &dataset, &frames, true)?;
     let anchors = analysis::anchor_coverage(&cfg.head.rpn.anchors, det.backbone.stride(), &dataset, &frames);
     let alternative = if args.anchor_sizes.is_empty() {
         serde_json::Value::Null
@@ -65,7 +66,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let signal = analysis::sensor_signal(&dataset, &frames)?;
     let report = json!({
         "checkpoint": ckpt.dir.display().to_string(), "split": split, "frames": frames.len(),
-        "fusion": cfg.backbone.fusion, "gates": gates, "anchor_coverage": anchors, "anchor_coverage_alternative": alternative,
+        "fusion": cfg.backbone.fusion, "gates": gates, "gates_with_blank_lidar": gates_blank, "anchor_coverage": anchors, "anchor_coverage_alternative": alternative,
         "recall_by_size": recall,
         "sensor_signal": signal,
     });
@@ -103,8 +104,17 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     if let Some(g) = report["gates"].as_object() {
         for (weather, v) in g {
             for gate in ["gate1", "gate2"] {
-                let m = |k: &str| v[gate][k]["mean"].as_f64().map_or("-".into(), |x| format!("{x:.3}"));
-                println!("  {weather:>8} {gate}: alpha on objects {}, off {}", m("on_object"), m("off_object"));
+                let m = |v: &serde_json::Value, k: &str| {
+                    v[gate][k]["mean"].as_f64().map_or("-".into(), |x| format!("{x:.3}"))
+                };
+                let blank = &report["gates_with_blank_lidar"][weather.as_str()];
+                println!(
+                    "  {weather:>8} {gate}: alpha on objects {}, off {} (BEV zeroed: {}, {})",
+                    m(v, "on_object"),
+                    m(v, "off_object"),
+                    m(blank, "on_object"),
+                    m(blank, "off_object")
+                );
             }
         }
     }
