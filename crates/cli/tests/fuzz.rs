@@ -6,14 +6,16 @@
 //! `-1`, `4294967296`, `nan`...). Every case must give a value or an error, never a panic, and
 //! never allocate more than `ALLOC_CAP` bytes at once (a counting global allocator aborts).
 //!
-//! CI runs a bounded number of cases per target (`PROPTEST_CASES`, default 64 here). A long
-//! campaign: `PROPTEST_CASES=20000 cargo test --release -p cli --test fuzz` (docs/RELIABILITY.md).
+//! CI runs a bounded number of cases per target (`PROPTEST_CASES`, default 64 here) from a fixed
+//! seed. A long campaign (docs/RELIABILITY.md): `PROPTEST_CASES=20000 PROPTEST_RNG_SEED=N cargo
+//! test -p cli --test fuzz`, in the debug profile so that integer overflow panics as it would
+//! in any debug build.
 
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::path::{Path, PathBuf};
 
 use proptest::prelude::*;
-use proptest::test_runner::{Config, TestRunner};
+use proptest::test_runner::{Config, RngSeed, TestRunner};
 
 /// The largest single allocation a parser may make on these small inputs.
 const ALLOC_CAP: usize = 512 << 20;
@@ -138,7 +140,11 @@ fn digit_runs(doc: &[u8]) -> Vec<(usize, usize)> {
 /// case, and the runner reports any panic with the input that caused it.
 fn fuzz(name: &str, seed: &[u8], check: impl Fn(&[u8])) {
     let cases = std::env::var("PROPTEST_CASES").ok().and_then(|v| v.parse().ok()).unwrap_or(64);
-    let mut runner = TestRunner::new(Config { cases, failure_persistence: None, ..Config::default() });
+    // A fixed seed per target unless PROPTEST_RNG_SEED names another: CI sees the same cases on
+    // every run; a campaign explores new ones by setting the variable.
+    let seed_base = std::env::var("PROPTEST_RNG_SEED").ok().and_then(|v| v.parse::<u64>().ok()).unwrap_or(0);
+    let rng_seed = RngSeed::Fixed(seed_base ^ radiate_io::prepared::fnv1a64(name.as_bytes()));
+    let mut runner = TestRunner::new(Config { cases, rng_seed, failure_persistence: None, ..Config::default() });
     let result = runner.run(&prop::collection::vec(edit(), 1..6), |edits| {
         let doc = apply(seed, &edits);
         check(&doc);

@@ -82,7 +82,8 @@ fn parse_strict_line(s: &[u8]) -> Option<(LidarPoint, usize)> {
         if d > 9 {
             break;
         }
-        ring = ring * 10 + d as u32;
+        // Saturating: a long digit run is refused below, in debug and release alike.
+        ring = ring.saturating_mul(10).saturating_add(d as u32);
         i += 1;
     }
     if i == ring_start || i - ring_start > 3 || ring > 255 {
@@ -496,6 +497,14 @@ mod tests {
             err("1,2,3,4,5,6\r\n"),
             "velo_lidar/000001.csv:1: expected 5 comma-separated fields (x,y,z,intensity,ring), found 6: \"1,2,3,4,5,6\""
         );
+    }
+
+    #[test]
+    fn an_overlong_ring_is_an_error_not_an_overflow() {
+        // Found by the fuzz campaign: a ring of 4294967296 overflowed the fast path in debug.
+        let e = err("1,2,3,4,4294967296\n");
+        assert!(e.contains("velo_lidar/000001.csv:1") && e.contains("ring"), "{e}");
+        assert!(parse_strict_line(b"1,2,3,4,99999999999999999999\n").is_none());
     }
 
     #[test]
