@@ -246,9 +246,12 @@ pub fn run(args: &[String]) -> Result<()> {
     let failures = failures.into_inner().expect("failures lock");
     let paper = crate::read_json(&crate::workspace_root().join("xtask").join("ablate").join("paper.json"))?;
     let mut report = aggregate(&all, &results, &paper);
+    // Paths inside the workspace as relative ones, so a committed report reads the same anywhere.
+    let root = crate::workspace_root();
+    let shown = |p: &Path| p.strip_prefix(&root).unwrap_or(p).to_string_lossy().into_owned();
     report["plan"] = json!({
         "name": plan.name, "seeds": plan.seeds, "iterations": plan.iterations, "kernels": plan.kernels,
-        "studies": plan.studies, "config": plan.config, "data": prepared, "synthetic": plan.data.is_none(),
+        "studies": plan.studies, "config": shown(Path::new(&plan.config)), "data": shown(&prepared), "synthetic": plan.data.is_none(),
         "sequences": plan.sequences, "frames": plan.frames, "kernel_study": {"mode": KERNEL_MODE, "train_set": KERNEL_SET},
     });
     report["failed"] = json!(failures);
