@@ -252,10 +252,13 @@ pub fn run(args: &[String]) -> Result<()> {
     report["plan"] = json!({
         "name": plan.name, "seeds": plan.seeds, "iterations": plan.iterations, "kernels": plan.kernels,
         "studies": plan.studies, "config": shown(Path::new(&plan.config)), "data": shown(&prepared), "synthetic": plan.data.is_none(),
-        "sequences": plan.sequences, "frames": plan.frames, "kernel_study": {"mode": KERNEL_MODE, "train_set": KERNEL_SET},
+        "sequences": plan.sequences, "frames": plan.frames, "jobs": plan.jobs, "kernel_study": {"mode": KERNEL_MODE, "train_set": KERNEL_SET},
     });
     report["failed"] = json!(failures);
     report["not_run"] = json!(not_run);
+    let train_total: f64 = results.values().filter_map(|m| m["train_seconds"].as_f64()).sum();
+    report["train_seconds_total"] = json!(train_total);
+    report["runs_finished"] = json!(results.len());
     report["seconds"] = json!(started.elapsed().as_secs_f64());
     let path = plan.out.join("report.json");
     std::fs::write(&path, serde_json::to_vec_pretty(&report)?)
@@ -360,8 +363,14 @@ fn run_cell(bin: &Path, plan: &Plan, prepared: &Path, base: &Value, cell: &Cell)
     let dir = plan.out.join("runs").join(cell.id());
     let (run, eval, log) = (dir.join("run"), dir.join("eval"), dir.join("log.txt"));
     let metrics_path = eval.join("metrics.json");
+    let with_time = |mut m: Value| {
+        if let Ok(summary) = crate::read_json(&run.join("summary.json")) {
+            m["train_seconds"] = summary["train_seconds"].clone();
+        }
+        m
+    };
     if let Ok(m) = crate::read_json(&metrics_path) {
-        return Ok(m);
+        return Ok(with_time(m));
     }
     std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
     let s = |p: &Path| p.to_string_lossy().into_owned();
@@ -408,11 +417,7 @@ fn run_cell(bin: &Path, plan: &Plan, prepared: &Path, base: &Value, cell: &Cell)
         args.push("--force");
     }
     crate::radfuse_logged(bin, &args, &log)?;
-    let mut metrics = crate::read_json(&metrics_path)?;
-    if let Ok(summary) = crate::read_json(&run.join("summary.json")) {
-        metrics["train_seconds"] = summary["train_seconds"].clone();
-    }
-    Ok(metrics)
+    Ok(with_time(crate::read_json(&metrics_path)?))
 }
 
 /// Mean and sample standard deviation (0 for one value).
@@ -559,14 +564,16 @@ fn markdown(report: &Value) -> String {
     md.push_str(&format!(
         "Plan `{}`: {} iterations per run, seeds {}, config `{}`, data {} ({}). AP50 in percent on the test split, \
          mean ± sample standard deviation over the seeds; the paper's number (Tables III and IV, \
-         docs/PAPER_RESULTS.md) beside it. {:.0} s in all.\n\n",
+         docs/PAPER_RESULTS.md) beside it. {} runs, {:.0} s of training in all ({} side by side).\n\n",
         plan["name"].as_str().unwrap_or("?"),
         plan["iterations"],
         plan["seeds"],
         plan["config"].as_str().unwrap_or("?"),
         plan["data"].as_str().unwrap_or("?"),
         if plan["synthetic"].as_bool() == Some(true) { "synthetic benchmark" } else { "given prepared set" },
-        report["seconds"].as_f64().unwrap_or(0.0)
+        report["runs_finished"],
+        report["train_seconds_total"].as_f64().unwrap_or(0.0),
+        plan["jobs"]
     ));
     let mut weathers: Vec<String> = report["fusion"]
         .as_object()
