@@ -61,39 +61,29 @@ fn parse(args: &[String]) -> Result<Plan> {
     let root = crate::workspace_root();
     let base = root.join("xtask").join("ablate").join("base.toml").to_string_lossy().into_owned();
     let quick = args.iter().any(|a| a == "--quick");
-    let mut p = if quick {
-        Plan {
-            name: "quick".into(),
-            seeds: vec![0],
-            iterations: 300,
-            kernels: vec![3, 5, 7, 9, 11],
-            studies: vec!["fusion".into(), "kernel".into()],
-            sequences: 8,
-            frames: 12,
-            config: base,
-            data: None,
-            out: root.join("target").join("ablate"),
-            jobs: 2,
-            fresh: false,
-            report_only: false,
-        }
-    } else {
-        Plan {
-            name: "default".into(),
-            seeds: vec![0, 1],
-            iterations: 800,
-            kernels: vec![3, 5, 7, 9, 11, 13, 15],
-            studies: vec!["fusion".into(), "kernel".into()],
-            sequences: 8,
-            frames: 30,
-            config: base,
-            data: None,
-            out: root.join("target").join("ablate"),
-            jobs: 2,
-            fresh: false,
-            report_only: false,
-        }
+    let mut p = Plan {
+        name: "default".into(),
+        seeds: vec![0, 1],
+        iterations: 800,
+        kernels: vec![3, 5, 7, 9, 11, 13, 15],
+        studies: vec!["fusion".into(), "kernel".into()],
+        sequences: 8,
+        frames: 30,
+        config: base,
+        data: None,
+        out: root.join("target").join("ablate"),
+        jobs: 2,
+        fresh: false,
+        report_only: false,
     };
+    if quick {
+        // The 30-minute plan: one seed, shorter runs, five kernel sizes, fewer frames.
+        p.name = "quick".into();
+        p.seeds = vec![0];
+        p.iterations = 300;
+        p.kernels = vec![3, 5, 7, 9, 11];
+        p.frames = 12;
+    }
     let mut it = args.iter();
     while let Some(a) = it.next() {
         let mut value = |name: &str| it.next().cloned().with_context(|| format!("ablate: {name} needs a value"));

@@ -8,6 +8,8 @@ use std::time::Duration;
 
 use radiate_io::prepared::{PreparedDataset, PreparedSequence};
 
+mod common;
+
 const BIN: &str = env!("CARGO_BIN_EXE_radfuse");
 
 fn radfuse(args: &[&str]) {
@@ -88,37 +90,8 @@ fn killed_prepare_reruns_to_the_same_bytes() {
     }
 }
 
-/// The tiny network of train_resume.rs, checkpointing every 2 of 6 iterations.
-const MICRO: &str = r#"
-preset = "tiny"
-[backbone]
-out_channels = 16
-[backbone.input_block]
-channels = 8
-[backbone.block1]
-channels = 16
-kernel = 3
-[backbone.block2]
-channels = 16
-kernel = 3
-[backbone.pfs]
-channels = 16
-out_channels = 16
-kernel = 3
-[head.rpn]
-pre_nms_topk_train = 200
-post_nms_topk_train = 50
-pre_nms_topk_test = 100
-post_nms_topk_test = 30
-[head.roi]
-fc_dim = 32
-batch_size_per_image = 32
-[data]
-batch_size = 2
-crop = [128, 128]
-workers = 2
-[run]
-iterations = 6
+/// The micro network's run: checkpoints every 2 of 6 iterations.
+const MICRO_RUN: &str = r#"iterations = 6
 checkpoint_period = 2
 eval_period = 0
 final_eval = false
@@ -142,7 +115,7 @@ fn killed_training_resumes_to_the_same_weights() {
     let p = |s: &str| tmp.path().join(s).to_string_lossy().into_owned();
     radfuse(&["synth", "--out", &p("raw"), "--sequences", "3", "--frames", "3", "--synced-lidar-only"]);
     radfuse(&["prepare", "--radiate", &p("raw"), "--out", &p("prep"), "--downsample", "4"]);
-    std::fs::write(tmp.path().join("micro.toml"), MICRO).unwrap();
+    std::fs::write(tmp.path().join("micro.toml"), common::micro(MICRO_RUN)).unwrap();
     let cfg = p("micro.toml");
     let train = |out: &str| {
         vec!["train", "--data", &p("prep"), "--config", &cfg, "--train-split", "good_weather", "--out", out, "--quiet"]

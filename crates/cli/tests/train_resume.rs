@@ -5,6 +5,8 @@
 use std::path::Path;
 use std::process::Command;
 
+mod common;
+
 fn radfuse(args: &[&str]) -> std::process::Output {
     let out = Command::new(env!("CARGO_BIN_EXE_radfuse")).args(args).output().expect("radfuse runs");
     assert!(
@@ -16,37 +18,8 @@ fn radfuse(args: &[&str]) -> std::process::Output {
     out
 }
 
-/// A tiny network and head so a debug-build iteration takes well under a second.
-const MICRO: &str = r#"
-preset = "tiny"
-[backbone]
-out_channels = 16
-[backbone.input_block]
-channels = 8
-[backbone.block1]
-channels = 16
-kernel = 3
-[backbone.block2]
-channels = 16
-kernel = 3
-[backbone.pfs]
-channels = 16
-out_channels = 16
-kernel = 3
-[head.rpn]
-pre_nms_topk_train = 200
-post_nms_topk_train = 50
-pre_nms_topk_test = 100
-post_nms_topk_test = 30
-[head.roi]
-fc_dim = 32
-batch_size_per_image = 32
-[data]
-batch_size = 2
-crop = [128, 128]
-workers = 2
-[run]
-iterations = 4
+/// The micro network's run: 4 iterations, checkpoints every 2, weight averaging from 2.
+const MICRO_RUN: &str = r#"iterations = 4
 checkpoint_period = 2
 eval_period = 0
 log_period = 1
@@ -65,7 +38,7 @@ fn resume_is_exact_and_checkpoints_serve_eval_and_detect() {
     let p = |s: &str| root.join(s).to_string_lossy().into_owned();
     radfuse(&["synth", "--out", &p("raw"), "--sequences", "3", "--frames", "3", "--synced-lidar-only"]);
     radfuse(&["prepare", "--radiate", &p("raw"), "--out", &p("prep"), "--downsample", "4"]);
-    std::fs::write(root.join("micro.toml"), MICRO).unwrap();
+    std::fs::write(root.join("micro.toml"), common::micro(MICRO_RUN)).unwrap();
     let cfg = p("micro.toml");
 
     let common = ["--data", &p("prep"), "--config", &cfg, "--train-split", "good_weather", "--quiet"];
@@ -208,7 +181,7 @@ fn training_draws_from_every_data_and_rejects_a_mismatched_one() {
     let (a, b) = (train(&clean), train(&foggy));
     assert!(a > 0 && a == b, "{a} clean and {b} foggy training frames");
 
-    std::fs::write(root.join("micro.toml"), MICRO).unwrap();
+    std::fs::write(root.join("micro.toml"), common::micro(MICRO_RUN)).unwrap();
     let cfg = p("micro.toml");
     let run = p("both");
     radfuse(&[
