@@ -489,6 +489,22 @@ mod tests {
         // fc1 takes 4 x 7 x 7 features plus 1 x 7 x 7 image bins.
         let fc1 = map.data().lock().unwrap()["fc1.weight"].dims().to_vec();
         assert_eq!(fc1, vec![8, 4 * 49 + 49]);
+        // Candle's random init is unseeded: with it, every ReLU unit can come out dead for
+        // this input and the scores stop depending on anything. Fixed weights instead: positive
+        // fc weights keep every unit alive for a non-negative input, and the two class rows
+        // differ so that a change of the hidden units moves the score.
+        for (name, var) in map.data().lock().unwrap().iter() {
+            let dims = var.dims().to_vec();
+            let n: usize = dims.iter().product();
+            let values: Vec<f32> = match name.as_str() {
+                n_ if n_.starts_with("fc") && n_.ends_with("weight") => {
+                    (0..n).map(|i| 0.01 + 0.001 * (i % 7) as f32).collect()
+                }
+                "cls_score.weight" => (0..n).map(|i| if i < dims[1] { 0.5 } else { -0.5 }).collect(),
+                _ => vec![0.0; n],
+            };
+            var.set(&Tensor::from_vec(values, dims, &dev).unwrap()).unwrap();
+        }
         let features = Tensor::zeros((1, 4, 16, 16), DType::F32, &dev).unwrap();
         let proposals = vec![vec![Proposal { obb: Obb::new(32.0, 30.0, 20.0, 10.0, 0.0), logit: 0.0 }]];
         assert!(matches!(heads.detect(&features, None, &proposals, (64, 64)), Err(crate::error::RpnError::Config(_))));
