@@ -154,6 +154,12 @@ impl TrainConfig {
     pub fn paper() -> Self {
         let mut head = HeadConfig::default();
         head.rpn.smooth_l1_beta = 1.0 / 9.0;
+        // Two samples per bin side, not detectron2's adaptive `ceil(bin size)`: the paper's one
+        // stride-16 level has no FPN to send large RoIs to coarser maps, so an adaptive grid on a
+        // whole-image proposal samples up to 40x40 points per bin (a 58 s frame, most of it
+        // here). 2 is torchvision's and mmrotate's RoIAlign(Rotated) setting (`sampling_ratio=2`,
+        // `sample_num=2`); docs/FUSION_NET.md.
+        head.roi.pooler.sampling_ratio = 2;
         Self {
             backbone: FusionNetConfig::paper(),
             head,
@@ -193,6 +199,9 @@ impl TrainConfig {
     pub fn tiny() -> Self {
         let mut cfg = Self::paper();
         cfg.backbone = FusionNetConfig::tiny();
+        // `tiny` was tuned with detectron2's adaptive sampling, on 384x384 crops whose RoIs
+        // stay small.
+        cfg.head.roi.pooler.sampling_ratio = 0;
         cfg.head.rpn.anchors.sizes = vec![16.0, 32.0, 64.0];
         cfg.head.rpn.pre_nms_topk_train = 2000;
         cfg.head.rpn.post_nms_topk_train = 500;
