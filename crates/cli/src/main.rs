@@ -8,24 +8,13 @@ use clap::{Parser, Subcommand};
 mod cmd;
 
 /// mimalloc instead of glibc's malloc. Candle allocates a fresh buffer for every tensor an op
-/// produces; glibc maps each large one (above 32 MiB at most) with mmap and unmaps it on free,
-/// so every op of the paper network page-faults its output in again (31% of an evaluation's
-/// CPU time went to the kernel zeroing pages, docs/BENCHMARKS.md). mimalloc keeps freed memory
-/// for reuse; [`keep_freed_memory`] makes it wait longer before returning it.
+/// produces; glibc maps each large one with mmap and unmaps it on free, so every op of the paper
+/// network faults its output's pages in again (31% of a paper evaluation's CPU time went to the
+/// kernel zeroing pages). mimalloc reuses freed memory: a paper evaluation of 3 frames takes
+/// 19-20 s instead of 26-30 s (docs/BENCHMARKS.md). Its default 10 ms purge delay measured
+/// faster than 1 s (24 s).
 #[global_allocator]
 static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
-
-/// mimalloc's `mi_option_purge_delay` (index 15 of `mi_option_t` in mimalloc.h, v2 and v3):
-/// milliseconds before freed memory is returned to the OS (default 10).
-const MI_OPTION_PURGE_DELAY: libmimalloc_sys::mi_option_t = 15;
-
-/// Keep freed memory for a second (mimalloc's default is 10 ms) so that the buffers of one
-/// forward pass are reused by the next instead of being faulted in again.
-fn keep_freed_memory() {
-    // SAFETY: called at the start of `main`, before any other thread exists (the function is
-    // not thread-safe); the option index is valid for the vendored mimalloc.
-    unsafe { libmimalloc_sys::mi_option_set(MI_OPTION_PURGE_DELAY, 1000) }
-}
 
 /// Radar-Lidar fusion object detection on RADIATE (Munir et al.), from raw sequences to COCO AP.
 #[derive(Parser)]
@@ -72,9 +61,6 @@ fn main() -> ExitCode {
     if std::env::var_os("CANDLE_NUM_THREADS").is_none() {
         // SAFETY: first statement of main, before any other thread exists.
         unsafe { std::env::set_var("CANDLE_NUM_THREADS", "1") };
-    }
-    if std::env::var_os("MIMALLOC_PURGE_DELAY").is_none() {
-        keep_freed_memory();
     }
     let cli = Cli::parse();
     let result: anyhow::Result<()> = match cli.command {
