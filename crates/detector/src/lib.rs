@@ -31,6 +31,8 @@ pub mod error;
 pub mod evaluate;
 /// Seeded initialisation and the seed mixer.
 pub mod init;
+/// The machine's fp32 matmul rate, the yardstick of FLOP-limit ratios.
+pub mod machine;
 /// The model: [`ModelConfig`] and [`Detector`].
 pub mod model;
 /// Detection on raw RADIATE sequences.

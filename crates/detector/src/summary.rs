@@ -28,6 +28,18 @@ pub struct ModelSummary {
     pub total_params: usize,
     /// FLOPs of the backbone for one image.
     pub backbone_flops: u64,
+    /// FLOPs of the RPN head on the backbone's map for one image (3x3 conv, objectness and
+    /// delta 1x1 convs).
+    pub rpn_flops: u64,
+    /// FLOPs of the box head for one RoI (its FC layers, class and box outputs; the pooling's
+    /// bilinear sampling is not counted).
+    pub box_head_flops_per_roi: u64,
+    /// One inference: backbone + RPN + the box head on `post_nms_topk_test` RoIs.
+    pub infer_flops: u64,
+    /// One training step on one image: 3 x the forward of backbone + RPN + the box head on
+    /// `batch_size_per_image` sampled RoIs (backward ~ 2 x forward, the usual count for
+    /// convolutions and matmuls, Kaplan et al. 2020 §2.1).
+    pub train_flops_per_image: u64,
 }
 
 impl ModelSummary {
@@ -38,6 +50,12 @@ impl ModelSummary {
         let backbone_params: usize = blocks.iter().map(|b| b.params).sum();
         let backbone_flops: u64 = blocks.iter().map(|b| b.flops).sum();
         let head_params = head_param_count(cfg.head.clone(), b.out_channels, b.stride())?;
+        let (map_h, map_w) = (b.input.height / b.stride(), b.input.width / b.stride());
+        let rpn_flops = rpn_flops(&cfg.head, b.out_channels, map_h * map_w);
+        let box_head_flops_per_roi = box_head_flops_per_roi(&cfg.head, b.out_channels);
+        let infer_flops = backbone_flops + rpn_flops + cfg.head.rpn.post_nms_topk_test as u64 * box_head_flops_per_roi;
+        let train_forward =
+            backbone_flops + rpn_flops + cfg.head.roi.batch_size_per_image as u64 * box_head_flops_per_roi;
         Ok(Self {
             input_size: [b.input.height, b.input.width],
             blocks,
@@ -45,8 +63,37 @@ impl ModelSummary {
             head_params,
             total_params: backbone_params + head_params,
             backbone_flops,
+            rpn_flops,
+            box_head_flops_per_roi,
+            infer_flops,
+            train_flops_per_image: 3 * train_forward,
         })
     }
+}
+
+/// 2 x multiply-accumulates of the RPN head (rpn-obb `Rpn`): a 3x3 conv `C -> C`, then 1x1
+/// convs to `A` objectness logits and `5 A` deltas, at `positions` map cells.
+fn rpn_flops(head: &HeadConfig, channels: usize, positions: usize) -> u64 {
+    let a = head.rpn.anchors.num_anchors() as u64;
+    let (c, n) = (channels as u64, positions as u64);
+    2 * n * (9 * c * c + c * a + c * 5 * a)
+}
+
+/// 2 x multiply-accumulates of the box head (rpn-obb `RoiHeads`) for one RoI: `num_fc` FC layers
+/// of `fc_dim` on the pooled `C x P x P` features (plus the pooled image when enabled), then the
+/// class (`K + 1`) and box (`5 K`) outputs.
+fn box_head_flops_per_roi(head: &HeadConfig, channels: usize) -> u64 {
+    let roi = &head.roi;
+    let image_dim = roi.image_pool().map_or(0, |ip| ip.channels * ip.pooled * ip.pooled);
+    let mut dim = (channels * roi.pooler.pooled * roi.pooler.pooled + image_dim) as u64;
+    let mut macs = 0u64;
+    for _ in 0..roi.num_fc {
+        macs += dim * roi.fc_dim as u64;
+        dim = roi.fc_dim as u64;
+    }
+    let k = roi.num_classes as u64;
+    macs += dim * (k + 1) + dim * 5 * k;
+    2 * macs
 }
 
 /// Parameters of the rpn-obb head, counted from the shapes it requests when built (no weights
@@ -103,6 +150,22 @@ mod tests {
         head_cfg.roi.fc_dim = 256;
         let head = head_param_count(head_cfg, cfg.out_channels, cfg.stride()).unwrap();
         assert_eq!(head, 1_848_927);
+    }
+
+    /// The paper's head: the counts the issue that asked for them gives by hand (RPN 3x3 conv
+    /// ~98 GFLOP, box head on 1,000 test RoIs ~105 GFLOP), here exact.
+    #[test]
+    fn paper_head_flops() {
+        let head = HeadConfig::default();
+        // 72 x 72 cells, 1024 channels, 60 anchors: 2 * 5184 * (9 * 1024^2 + 1024 * 360).
+        assert_eq!(rpn_flops(&head, 1024, 72 * 72), 2 * 5184 * (9 * 1024 * 1024 + 1024 * 360));
+        // 50,176 -> 1024 -> 1024 -> (2 + 5).
+        assert_eq!(box_head_flops_per_roi(&head, 1024), 2 * (50_176 * 1024 + 1024 * 1024 + 1024 * 7));
+        let cfg = ModelConfig { backbone: FusionNetConfig::paper(), head };
+        let s = ModelSummary::of(&cfg).unwrap();
+        assert_eq!(s.infer_flops, s.backbone_flops + s.rpn_flops + 1000 * s.box_head_flops_per_roi);
+        assert_eq!(s.train_flops_per_image, 3 * (s.backbone_flops + s.rpn_flops + 128 * s.box_head_flops_per_roi));
+        assert!((390e9..420e9).contains(&(s.infer_flops as f64)), "{}", s.infer_flops);
     }
 
     #[test]

@@ -29,6 +29,11 @@ pub struct Args {
     /// "backbone_flops"}`.
     #[arg(long)]
     pub json: bool,
+    /// Also measure this machine's fp32 matmul rate (a 2048^3 Candle matmul, best of 5, on
+    /// every thread Candle's gemm uses) and print the inference and training FLOP limits it
+    /// implies; JSON gains `matmul_gflops`.
+    #[arg(long)]
+    pub measure_matmul: bool,
 }
 
 #[derive(Serialize)]
@@ -38,6 +43,8 @@ struct Report {
     resolved: FusionNetConfig,
     #[serde(flatten)]
     summary: ModelSummary,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    matmul_gflops: Option<f64>,
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
@@ -51,7 +58,15 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     };
     let cfg = ModelConfig { backbone, head };
     let summary = ModelSummary::of(&cfg).context("building the detection head")?;
-    let report = Report { config: args.config.clone(), resolved: cfg.backbone.clone(), summary };
+    let matmul_gflops = if args.measure_matmul {
+        Some(
+            detector::machine::matmul_gflops(&detector::parse_device("cpu")?, 2048, 5)
+                .context("measuring the matmul rate")?,
+        )
+    } else {
+        None
+    };
+    let report = Report { config: args.config.clone(), resolved: cfg.backbone.clone(), summary, matmul_gflops };
     if args.json {
         println!("{}", serde_json::to_string_pretty(&report)?);
         return Ok(());
@@ -73,6 +88,21 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     println!("{:<20} {:>12} {:>22} {:>12.3}", "backbone", s.backbone_params, "", s.backbone_flops as f64 / 1e9);
     println!("{:<20} {:>12}", "head (rpn-obb)", s.head_params);
     println!("{:<20} {:>12}", "total", s.total_params);
+    let g = |f: u64| f as f64 / 1e9;
+    println!(
+        "GFLOPs: RPN {:.3}, box head {:.4} per RoI; inference {:.3}, training step {:.3} per image",
+        g(s.rpn_flops),
+        g(s.box_head_flops_per_roi),
+        g(s.infer_flops),
+        g(s.train_flops_per_image)
+    );
+    if let Some(rate) = report.matmul_gflops {
+        println!(
+            "matmul {rate:.1} GFLOP/s: FLOP limits {:.2} s per inference, {:.2} s per training image",
+            g(s.infer_flops) / rate,
+            g(s.train_flops_per_image) / rate
+        );
+    }
     Ok(())
 }
 

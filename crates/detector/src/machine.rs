@@ -1,0 +1,36 @@
+//! The machine's fp32 matmul rate through Candle (the same gemm and thread pool that radfuse's
+//! convolutions run on): the yardstick that `cargo xtask bench paper` divides FLOP counts by.
+
+use std::time::Instant;
+
+use candle_core::{DType, Device, Tensor};
+
+use crate::error::Result;
+
+/// GFLOP/s of an `n x n` by `n x n` f32 matmul on `device`: the best of `repeats` timed runs after
+/// one warm-up (2 n^3 FLOPs each). Uses every thread Candle's gemm uses (rayon's pool).
+pub fn matmul_gflops(device: &Device, n: usize, repeats: usize) -> Result<f64> {
+    let a = Tensor::randn(0f32, 1.0, (n, n), device)?;
+    let b = Tensor::randn(0f32, 1.0, (n, n), device)?;
+    a.matmul(&b)?.to_dtype(DType::F32)?.sum_all()?.to_scalar::<f32>()?;
+    let mut best = f64::INFINITY;
+    for _ in 0..repeats.max(1) {
+        let t = Instant::now();
+        let c = a.matmul(&b)?;
+        device.synchronize()?;
+        best = best.min(t.elapsed().as_secs_f64());
+        drop(c);
+    }
+    Ok(2.0 * (n as f64).powi(3) / best / 1e9)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_small_matmul_has_a_positive_finite_rate() {
+        let rate = matmul_gflops(&Device::Cpu, 64, 2).unwrap();
+        assert!(rate.is_finite() && rate > 0.0, "{rate}");
+    }
+}
