@@ -10,11 +10,28 @@ mod cmd;
 /// mimalloc instead of glibc's malloc. Candle allocates a fresh buffer for every tensor an op
 /// produces; glibc maps each large one with mmap and unmaps it on free, so every op of the paper
 /// network faults its output's pages in again (31% of a paper evaluation's CPU time went to the
-/// kernel zeroing pages). mimalloc reuses freed memory: a paper evaluation of 3 frames takes
-/// 19-20 s instead of 26-30 s (docs/BENCHMARKS.md). Its default 10 ms purge delay measured
-/// faster than 1 s (24 s).
+/// kernel zeroing pages). mimalloc reuses freed memory; [`tune_allocator`] makes it keep it.
 #[global_allocator]
 static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
+/// mimalloc's `mi_option_purge_delay` (index 15 of `mi_option_t` in mimalloc.h, v2 and v3):
+/// milliseconds before freed memory is returned to the OS (v3's default 1000; -1 never).
+const MI_OPTION_PURGE_DELAY: libmimalloc_sys::mi_option_t = 15;
+
+/// Freed memory is kept for reuse instead of returned to the OS, so that a training step reuses
+/// the buffers of the step before. Measured on `paper` at batch 1 (2 cores, two runs each,
+/// docs/BENCHMARKS.md): a step takes 17.1-17.3 s against 19.8-21.3 s with mimalloc's 1 s delay;
+/// the cost is that RSS stays at its peak (7.27 GB against 6.65 GB). Evaluation is unchanged
+/// (16-17.5 s for 3 frames either way, 28-30 s with glibc). Transparent huge pages
+/// (`allow_large_os_pages`) measured no faster and once stalled in compaction (8 s of system
+/// time). `MIMALLOC_PURGE_DELAY` in the environment takes precedence.
+fn tune_allocator() {
+    if std::env::var_os("MIMALLOC_PURGE_DELAY").is_none() {
+        // SAFETY: called at the start of `main`, before any other thread exists (the function
+        // is not thread-safe); the option index is that of the vendored mimalloc.
+        unsafe { libmimalloc_sys::mi_option_set(MI_OPTION_PURGE_DELAY, -1) }
+    }
+}
 
 /// Radar-Lidar fusion object detection on RADIATE (Munir et al.), from raw sequences to COCO AP.
 #[derive(Parser)]
@@ -62,6 +79,7 @@ fn main() -> ExitCode {
         // SAFETY: first statement of main, before any other thread exists.
         unsafe { std::env::set_var("CANDLE_NUM_THREADS", "1") };
     }
+    tune_allocator();
     let cli = Cli::parse();
     let result: anyhow::Result<()> = match cli.command {
         Command::Synth(args) => cmd::synth::run(args),
