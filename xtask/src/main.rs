@@ -12,6 +12,9 @@ use anyhow::{Context, Result, bail};
 mod ablate;
 /// `cargo xtask bench`: whole-pipeline speed numbers from the release binary.
 mod bench;
+/// `cargo xtask bench paper`: the paper network at the paper's scale, against its FLOP limits
+/// and PyTorch.
+mod bench_paper;
 /// `cargo xtask demo`: the README's main job on the embedded default dataset.
 mod demo;
 /// The CUDA tasks: toolchain setup, the CUDA build check, the kernel emulation, the GPU pack.
@@ -33,6 +36,9 @@ tasks:
   ablate     the paper's experiments (fusion modes, training sets, kernel sizes) into
              target/ablate/report.{md,json} (--quick: the 30-minute plan; docs/ABLATION.md)
   bench      whole-pipeline speed numbers into target/bench/bench.json
+  bench paper  the paper network at full scale: FLOP limits, inference, training at batch 1
+             and 4, peak RSS, the tiny step; PyTorch beside it with --torch-python PATH
+             (target/bench/paper.json; docs/BENCHMARKS.md)
 
 CUDA (docs/GPU.md; no GPU needed):
   cuda-setup     install the CUDA 13.0 build toolchain from PyPI into .cuda/
@@ -51,6 +57,7 @@ fn main() -> Result<()> {
         Some("prepare") => prepare::run(&rest),
         Some("train") => train::run(&rest),
         Some("ablate") => ablate::run(&rest),
+        Some("bench") if rest.first().map(String::as_str) == Some("paper") => bench_paper::run(&rest[1..]),
         Some("bench") => bench::run(&rest),
         Some("cuda-setup") => gpu::setup(&rest),
         Some("cuda-check") => gpu::check(&rest),

@@ -1,5 +1,6 @@
 //! The machine's fp32 matmul rate through Candle (the same gemm and thread pool that radfuse's
-//! convolutions run on): the yardstick that `cargo xtask bench paper` divides FLOP counts by.
+//! convolutions run on): the yardstick that `cargo xtask bench paper` divides FLOP counts by;
+//! and this process's peak resident memory, which `radfuse train` and `radfuse eval` report.
 
 use std::time::Instant;
 
@@ -24,9 +25,26 @@ pub fn matmul_gflops(device: &Device, n: usize, repeats: usize) -> Result<f64> {
     Ok(2.0 * (n as f64).powi(3) / best / 1e9)
 }
 
+/// This process's peak resident set size in bytes (`VmHWM` of `/proc/self/status`), or `None`
+/// where the kernel does not report it (not Linux).
+pub fn peak_rss_bytes() -> Option<u64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
+    let kib: u64 = line.trim_start_matches("VmHWM:").trim().trim_end_matches("kB").trim().parse().ok()?;
+    Some(kib * 1024)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn peak_rss_covers_a_touched_buffer() {
+        let buf = vec![1u8; 64 << 20];
+        let peak = peak_rss_bytes().expect("Linux reports VmHWM");
+        assert!(peak >= 64 << 20, "{peak}");
+        drop(buf);
+    }
 
     #[test]
     fn a_small_matmul_has_a_positive_finite_rate() {

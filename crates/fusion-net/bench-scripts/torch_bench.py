@@ -43,48 +43,54 @@ def dw_same(x, weight, dilation):
 
 
 class Block1(nn.Module):
-    def __init__(s, cin, c, k):
+    def __init__(s, cin, c, k, residual=True):
         super().__init__()
         s.pw = nn.Conv2d(cin, c, 1, bias=False); s.bn = nn.BatchNorm2d(c)
         s.dw = nn.Parameter(torch.randn(c, 1, k, k) * 0.1); s.b = nn.Parameter(torch.zeros(c))
+        s.residual = residual
 
     def forward(s, x):
         h = s.bn(s.pw(x))
-        return F.relu(dw_same(h, s.dw, 1) + s.b[None, :, None, None] + h)
+        d = dw_same(h, s.dw, 1) + s.b[None, :, None, None]
+        return F.relu(d + h if s.residual else d)
 
 
 class Block2(nn.Module):
-    def __init__(s, cin, c, k):
+    def __init__(s, cin, c, k, residual=True):
         super().__init__()
         s.pw1 = nn.Conv2d(cin, c, 1, bias=False); s.bn = nn.BatchNorm2d(c)
         s.dw = nn.Parameter(torch.randn(c, 1, k, k) * 0.1); s.b = nn.Parameter(torch.zeros(c))
         s.pw2 = nn.Conv2d(c, c, 1)
+        s.residual = residual
 
     def forward(s, x):
         h = s.bn(s.pw1(x))
-        return F.relu(s.pw2(dw_same(h, s.dw, 1) + s.b[None, :, None, None] + h))
+        d = dw_same(h, s.dw, 1) + s.b[None, :, None, None]
+        return F.relu(s.pw2(d + h if s.residual else d))
 
 
 class Pfs(nn.Module):
-    def __init__(s, cin, c, cout, k, dilations):
+    def __init__(s, cin, c, cout, k, dilations, residual=True):
         super().__init__()
         s.pw1 = nn.Conv2d(cin, c, 1, bias=False); s.bn1 = nn.BatchNorm2d(c)
         s.dw = nn.Parameter(torch.randn(c, 1, k, k) * 0.1); s.dil = dilations
         s.bn2 = nn.BatchNorm2d(c); s.pw2 = nn.Conv2d(c, cout, 1)
+        s.residual = residual
 
     def forward(s, x):
         h = s.bn1(s.pw1(x))
         m = sum(dw_same(h, s.dw, d) for d in s.dil)
-        return F.relu(s.pw2(s.bn2(m + h)))
+        return F.relu(s.pw2(s.bn2(m + h if s.residual else m)))
 
 
 class Branch(nn.Module):
     def __init__(s, t):
         super().__init__()
+        res = t.get("residual", True)
         s.stem = nn.Conv2d(3, t["stem"], 16, 16); s.bn = nn.BatchNorm2d(t["stem"])
-        s.b1 = nn.ModuleList([Block1(t["stem"] if i == 0 else t["c1"], t["c1"], t["k1"]) for i in range(t["d1"])])
-        s.b2 = nn.ModuleList([Block2(t["c1"] if i == 0 else t["c2"], t["c2"], t["k2"]) for i in range(t["d2"])])
-        s.pfs = nn.ModuleList([Pfs(t["c2"] if i == 0 else t["cp_out"], t["cp"], t["cp_out"], t["kp"], t["dilations"])
+        s.b1 = nn.ModuleList([Block1(t["stem"] if i == 0 else t["c1"], t["c1"], t["k1"], res) for i in range(t["d1"])])
+        s.b2 = nn.ModuleList([Block2(t["c1"] if i == 0 else t["c2"], t["c2"], t["k2"], res) for i in range(t["d2"])])
+        s.pfs = nn.ModuleList([Pfs(t["c2"] if i == 0 else t["cp_out"], t["cp"], t["cp_out"], t["kp"], t["dilations"], res)
                                for i in range(t["dp"])])
 
 

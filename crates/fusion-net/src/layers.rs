@@ -5,7 +5,9 @@
 //! `bias`), so a checkpoint is independent of which kernel computes the layer.
 
 use candle_core::{Module, Result, Tensor};
-use candle_nn::{BatchNorm, BatchNormConfig, Init, VarBuilder};
+use candle_nn::{Init, VarBuilder};
+
+use crate::batch_norm::BatchNorm2d;
 
 use crate::depthwise::{DepthwiseGeometry, depthwise_conv2d};
 
@@ -153,9 +155,8 @@ impl DepthwiseConv {
     }
 }
 
-/// candle-nn's BatchNorm over `channels` (affine weight and bias trained; `running_mean` and
-/// `running_var` live in the same VarMap, so checkpoints carry them).
-pub fn batch_norm(channels: usize, eps: f64, momentum: f64, vb: VarBuilder) -> Result<BatchNorm> {
-    let cfg = BatchNormConfig { eps, remove_mean: true, affine: true, momentum };
-    candle_nn::batch_norm(channels, cfg, vb)
+/// BatchNorm over `channels` ([`BatchNorm2d`]: affine weight and bias trained; `running_mean`
+/// and `running_var` live in the same VarMap, so checkpoints carry them).
+pub fn batch_norm(channels: usize, eps: f64, momentum: f64, vb: VarBuilder) -> Result<BatchNorm2d> {
+    BatchNorm2d::new(channels, eps, momentum, vb)
 }

@@ -4,6 +4,8 @@
 //! `VarBuilder`; `forward_t(radar, bev, train)` maps (B, 3, H, W) inputs to (B, C, H/16, W/16)
 //! features for the detection head. docs/FUSION_NET.md explains every choice.
 
+/// BatchNorm as fused CPU custom ops (training and inference), candle-nn's layer elsewhere.
+pub mod batch_norm;
 /// Configuration: every number of Table I as a field, fusion modes, presets, TOML.
 pub mod config;
 /// Depthwise convolution as a Candle custom op (fast CPU kernel and, with the `cuda` feature,

@@ -4,8 +4,10 @@
 //! Weight names nest as `radar.block1.0.pw.weight`, `lidar.pfs.2.bn2.running_mean`,
 //! `attention1.w_r.weight`, `fusion.weight` (the early-fusion branch is `early`).
 
-use candle_core::{DType, Module, ModuleT, Result, Tensor, Var};
-use candle_nn::{BatchNorm, VarBuilder, VarMap};
+use candle_core::{DType, Module, Result, Tensor, Var};
+use candle_nn::{VarBuilder, VarMap};
+
+use crate::batch_norm::BatchNorm2d as BatchNorm;
 
 use crate::config::{Fusion, FusionNetConfig, PfsMerge};
 use crate::layers::{Conv1x1, DepthwiseConv, PatchConv, batch_norm};

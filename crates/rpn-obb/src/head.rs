@@ -157,7 +157,18 @@ impl OrientedHead {
     ) -> Result<Vec<Vec<Detection>>> {
         let features = features.detach();
         let proposals = self.proposals(&features, image_size)?;
-        self.roi.detect(&features, image, &proposals, image_size)
+        self.roi_detect(&features, image, &proposals, image_size)
+    }
+
+    /// The RoI stage of [`OrientedHead::detect`] on given proposals (one list per image).
+    pub fn roi_detect(
+        &self,
+        features: &Tensor,
+        image: Option<&Tensor>,
+        proposals: &[Vec<Proposal>],
+        image_size: (usize, usize),
+    ) -> Result<Vec<Vec<Detection>>> {
+        self.roi.detect(&features.detach(), image, proposals, image_size)
     }
 
     fn check_channels(&self, c: usize) {

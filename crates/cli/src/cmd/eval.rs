@@ -275,6 +275,7 @@ fn run_model(args: &ModelArgs, drop_images_without_gt: bool, force: bool) -> Res
     metrics["frames"] = json!(frames.len());
     metrics["frames_per_second"] = json!(inference.fps);
     metrics["checkpoint"] = json!(ckpt.dir.display().to_string());
+    metrics["peak_rss_bytes"] = json!(detector::machine::peak_rss_bytes());
     write_output(&out.join("metrics.json"), &serde_json::to_vec_pretty(&metrics)?)?;
     evaluate::write_coco_results(&inference, &out.join("detections.json"))?;
     evaluate::write_coco_gt(&dataset, &frames, &out.join("gt.json"))?;

@@ -105,7 +105,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let summary = Trainer::new(job)?.run(&mut |event| show(&bar, event));
     bar.finish_and_clear();
     let summary = summary?;
-    let text = serde_json::to_string_pretty(&summary)?;
+    let mut json = serde_json::to_value(&summary)?;
+    json["peak_rss_bytes"] = serde_json::json!(detector::machine::peak_rss_bytes());
+    let text = serde_json::to_string_pretty(&json)?;
     let summary_path = out.join("summary.json");
     radiate_io::atomic::write_atomic(&summary_path, text.as_bytes())
         .with_context(|| format!("writing {}", summary_path.display()))?;
