@@ -1,7 +1,24 @@
-//! The crate's example program, run on tiny inputs: a few iterations on a few synthetic frames.
+//! The crate's example programs, run on tiny inputs: a few iterations on a few synthetic frames,
+//! and the inference profile of the `tiny` preset on smaller images.
 
+#[path = "../examples/profile_inference.rs"]
+mod profile_inference;
 #[path = "../examples/train_synthetic.rs"]
 mod train_synthetic;
+
+#[test]
+fn the_profile_inference_example_times_every_stage() {
+    let mut cfg = trainer::TrainConfig::tiny();
+    (cfg.backbone.input.height, cfg.backbone.input.width) = (128, 160);
+    let (stages, proposals) = profile_inference::run(&cfg, 1).unwrap();
+    let names: Vec<&str> = stages.iter().map(|s| s.0).collect();
+    assert_eq!(names, ["backbone", "rpn", "roi", "total"]);
+    assert!(stages.iter().all(|s| s.1 > 0.0 && s.1.is_finite()), "{stages:?}");
+    let total = stages[3].1;
+    assert!((total - stages[..3].iter().map(|s| s.1).sum::<f64>()).abs() < 1e-9);
+    // A random model on random images still proposes boxes (at most post_nms_topk_test).
+    assert!(proposals > 0 && proposals <= cfg.head.rpn.post_nms_topk_test, "{proposals}");
+}
 
 #[test]
 fn the_train_synthetic_example_trains_and_checkpoints() {
