@@ -25,7 +25,7 @@ struct Options {
 }
 
 fn parse(args: &[String]) -> Result<Options> {
-    let mut o = Options { torch_python: None, iterations: 3, frames: 4, skip_batch4: false };
+    let mut o = Options { torch_python: None, iterations: 3, frames: 8, skip_batch4: false };
     let mut it = args.iter();
     while let Some(a) = it.next() {
         let mut value = || it.next().with_context(|| format!("{a} needs a value"));

@@ -51,8 +51,13 @@ impl BatchNorm2d {
         Ok(Self { inner, running_mean, running_var, weight, bias, eps, momentum })
     }
 
+    /// The trainable tensors: weight, bias.
+    pub fn params(&self) -> Vec<Tensor> {
+        vec![self.weight.clone(), self.bias.clone()]
+    }
+
     /// x: (B, C, H, W). Returns (B, C, H, W). `train`: batch statistics, and the running ones
-    /// updated; otherwise the running statistics.
+    /// updated (not while [`crate::recompute::recomputing`]); otherwise the running statistics.
     pub fn forward_t(&self, x: &Tensor, train: bool) -> Result<Tensor> {
         if !x.device().is_cpu() || x.dtype() != DType::F32 || x.rank() != 4 {
             return candle_core::ModuleT::forward_t(&self.inner, x, train);
@@ -67,6 +72,9 @@ impl BatchNorm2d {
         }
         let stats = Arc::new(Mutex::new(None));
         let y = x.apply_op3(&self.weight, &self.bias, BatchNormTrain { eps: self.eps, stats: stats.clone() })?;
+        if crate::recompute::recomputing() {
+            return Ok(y);
+        }
         let (mean, var, n) = stats.lock().expect("batch norm stats lock").clone().expect("set by cpu_fwd");
         let c = mean.len();
         let device = x.device();

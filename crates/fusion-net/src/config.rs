@@ -111,6 +111,11 @@ pub struct FusionNetConfig {
     pub bn_eps: f64,
     /// BatchNorm running-statistics momentum (PyTorch default 0.1).
     pub bn_momentum: f64,
+    /// Activation recomputation in training for the large units (convolution block II and the
+    /// PFS): each keeps only its input for backward and runs its forward again there
+    /// (`crate::recompute`). Same results, less memory, more compute (CPU only; a radfuse
+    /// option, not the paper's). Off by default.
+    pub recompute: bool,
 }
 
 /// Input size and normalisation.
@@ -227,6 +232,7 @@ impl Default for FusionNetConfig {
             out_channels: 1024,
             bn_eps: 1e-5,
             bn_momentum: 0.1,
+            recompute: false,
         }
     }
 }

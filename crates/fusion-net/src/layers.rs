@@ -56,6 +56,11 @@ impl Conv1x1 {
         Ok(Self { weight, bias })
     }
 
+    /// The trainable tensors: weight, then bias when present.
+    pub fn params(&self) -> Vec<Tensor> {
+        std::iter::once(self.weight.clone()).chain(self.bias.clone()).collect()
+    }
+
     /// Parameter count: `cin*cout` (+ `cout` with a bias).
     pub fn n_params(cin: usize, cout: usize, bias: bool) -> usize {
         cin * cout + if bias { cout } else { 0 }
@@ -142,6 +147,11 @@ impl DepthwiseConv {
             None
         };
         Ok(Self { weight, bias, kernel })
+    }
+
+    /// The trainable tensors: weight, then bias when present.
+    pub fn params(&self) -> Vec<Tensor> {
+        std::iter::once(self.weight.clone()).chain(self.bias.clone()).collect()
     }
 
     /// x: (B, C, H, W). Returns (B, C, H, W) ("same" padding at `dilation`).

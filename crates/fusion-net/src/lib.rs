@@ -17,6 +17,8 @@ mod depthwise_cuda;
 pub mod layers;
 /// The blocks of Table I, the attention gate, branches and the two-branch network.
 pub mod net;
+/// Activation recomputation (gradient checkpointing) of a unit as a custom op.
+pub mod recompute;
 /// Analytic parameter and FLOP counts per block.
 pub mod summary;
 

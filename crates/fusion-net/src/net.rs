@@ -11,6 +11,7 @@ use crate::batch_norm::BatchNorm2d as BatchNorm;
 
 use crate::config::{Fusion, FusionNetConfig, PfsMerge};
 use crate::layers::{Conv1x1, DepthwiseConv, PatchConv, batch_norm};
+use crate::recompute::{Recomputable, checkpoint};
 
 /// Input block (Eq. 1): `BN(ReLU(conv_{k x k, stride s}(x)))`.
 #[derive(Debug, Clone)]
@@ -114,6 +115,16 @@ impl Block2Unit {
     }
 }
 
+impl Recomputable for Block2Unit {
+    fn forward_train(&self, x: &Tensor) -> Result<Tensor> {
+        self.forward_t(x, true)
+    }
+
+    fn params(&self) -> Vec<Tensor> {
+        [self.pw1.params(), self.bn.params(), self.dw.params(), self.pw2.params()].concat()
+    }
+}
+
 /// One repetition of the parallel forked structure:
 /// `ReLU(1x1(BN(merge_d(dw_d(h)) [+ h])))` with `h = BN(1x1(x))`, `d` over the dilations, and
 /// one depthwise weight shared by all dilations (unless `pfs.shared_weights = false`).
@@ -195,6 +206,25 @@ impl PfsUnit {
     }
 }
 
+impl Recomputable for PfsUnit {
+    fn forward_train(&self, x: &Tensor) -> Result<Tensor> {
+        self.forward_t(x, true)
+    }
+
+    fn params(&self) -> Vec<Tensor> {
+        let mut p = [self.pw1.params(), self.bn1.params()].concat();
+        for dw in &self.dws {
+            p.extend(dw.params());
+        }
+        if let Some(m) = &self.merge_conv {
+            p.extend(m.params());
+        }
+        p.extend(self.bn2.params());
+        p.extend(self.pw2.params());
+        p
+    }
+}
+
 /// The additive attention gate after convolution blocks I and II (mid fusion):
 /// `alpha = sigmoid(psi(ReLU(W_r x_r + W_l x_l + b)) + b_psi)`, one value per position.
 /// `W_r` has no bias and `W_l` carries `b` (Attention U-Net's form); `psi` maps to 1 channel
@@ -249,6 +279,7 @@ pub struct Branch {
     block1: Vec<Block1Unit>,
     block2: Vec<Block2Unit>,
     pfs: Vec<PfsUnit>,
+    recompute: bool,
 }
 
 impl Branch {
@@ -271,7 +302,7 @@ impl Branch {
             pfs.push(PfsUnit::new(c, cfg, vb.pp("pfs").pp(i))?);
             c = cfg.pfs.out_channels;
         }
-        Ok(Self { input, block1, block2, pfs })
+        Ok(Self { input, block1, block2, pfs, recompute: cfg.recompute })
     }
 
     /// x: (B, C_in, H, W), normalised. Returns block I's output (B, C1, H/s, W/s).
@@ -287,7 +318,7 @@ impl Branch {
     pub fn stage2(&self, x: &Tensor, train: bool) -> Result<Tensor> {
         let mut x = x.clone();
         for unit in &self.block2 {
-            x = unit.forward_t(&x, train)?;
+            x = if train && self.recompute { checkpoint(unit, &x)? } else { unit.forward_t(&x, train)? };
         }
         Ok(x)
     }
@@ -296,7 +327,7 @@ impl Branch {
     pub fn stage3(&self, x: &Tensor, train: bool) -> Result<Tensor> {
         let mut x = x.clone();
         for unit in &self.pfs {
-            x = unit.forward_t(&x, train)?;
+            x = if train && self.recompute { checkpoint(unit, &x)? } else { unit.forward_t(&x, train)? };
         }
         Ok(x)
     }

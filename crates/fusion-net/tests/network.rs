@@ -219,3 +219,47 @@ fn gate_maps_are_the_mid_gates_and_absent_elsewhere() {
     let (_varmap, late) = build(&test_config(Fusion::Late));
     assert!(late.gate_maps(&radar, &bev).unwrap().is_none());
 }
+
+/// Recomputation (`recompute = true`) gives the same outputs, the same gradient for every
+/// trainable variable and the same BatchNorm running statistics as the plain forward, on a net
+/// with the same weights, for the plain, residual and concatenating-PFS variants.
+#[test]
+fn recomputation_gives_the_same_gradients_and_statistics() {
+    for (residual, merge) in [(false, PfsMerge::Sum), (true, PfsMerge::Sum), (false, PfsMerge::Concat)] {
+        let mut cfg = test_config(Fusion::Mid);
+        cfg.residual = residual;
+        cfg.pfs.merge = merge;
+        let (plain_map, plain) = build(&cfg);
+        let (ckpt_map, ckpt) = build(&FusionNetConfig { recompute: true, ..cfg.clone() });
+        for (name, var) in ckpt_map.data().lock().unwrap().iter() {
+            var.set(plain_map.data().lock().unwrap()[name].as_tensor()).unwrap();
+        }
+        let (radar, bev) = inputs(2, 64, 64);
+        let weight = Tensor::rand(-1f32, 1f32, (2, 24, 4, 4), &Device::Cpu).unwrap();
+        let run = |net: &FusionNet| {
+            let out = net.forward_t(&radar, Some(&bev), true).unwrap();
+            let grads = (&out * &weight).unwrap().sum_all().unwrap().backward().unwrap();
+            (out, grads)
+        };
+        let ((out_a, grads_a), (out_b, grads_b)) = (run(&plain), run(&ckpt));
+        let diff = |a: &Tensor, b: &Tensor| {
+            (a - b).unwrap().abs().unwrap().flatten_all().unwrap().max(0).unwrap().to_scalar::<f32>().unwrap()
+        };
+        assert!(diff(&out_a, &out_b) < 1e-5, "output {}", diff(&out_a, &out_b));
+        let (a_vars, b_vars) = (plain_map.data().lock().unwrap(), ckpt_map.data().lock().unwrap());
+        let mut checked = 0;
+        for (name, a) in a_vars.iter() {
+            let b = &b_vars[name];
+            if name.ends_with("running_mean") || name.ends_with("running_var") {
+                assert!(diff(a.as_tensor(), b.as_tensor()) < 1e-6, "{name}: running statistics differ");
+                continue;
+            }
+            let (ga, gb) = (grads_a.get(a.as_tensor()).unwrap(), grads_b.get(b.as_tensor()).unwrap());
+            let scale = ga.abs().unwrap().flatten_all().unwrap().max(0).unwrap().to_scalar::<f32>().unwrap().max(1e-3);
+            assert!(diff(ga, gb) / scale < 1e-4, "{name}: gradient differs by {} (scale {scale})", diff(ga, gb));
+            checked += 1;
+        }
+        // Block II and PFS weights are among them (they are the recomputed units).
+        assert!(a_vars.keys().any(|k| k.contains("pfs.1.pw2")) && checked > 40, "{checked}");
+    }
+}
