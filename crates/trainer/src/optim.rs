@@ -210,15 +210,18 @@ pub struct StepStats {
 /// `w -= lr wd w + lr m_hat / (sqrt(v_hat) + eps)` with bias-corrected moments), decay on rank
 /// >= 2 parameters only.
 ///
-/// The update runs on host vectors, one fused loop per parameter: as candle ops it took about
-/// ten tensor operations (each an allocation and a pass) per parameter, 22 ms of a 230 ms tiny
-/// training step on 2 cores.
+/// Gradients, state and weights stay on the parameters' device: the update is a short chain of
+/// Candle element-wise ops per parameter (Candle's own kernels on CUDA), and the only value read
+/// back per step is the global gradient norm (one `f64`), which clipping and the caller's
+/// non-finite check need. Each op rounds as the former host loop did (same f32 operations in the
+/// same order), so CPU results are bit-identical to it (tested against it below);
+/// docs/BENCHMARKS.md compares the step times.
 pub struct Optimizer {
     /// Trainable variables by name, in name order (deterministic iteration).
     params: Vec<(String, Var)>,
     /// State buffers by key, created on first use: SGD `NAME` (momentum); AdamW `m.NAME` and
-    /// `v.NAME` (moments). Each has its parameter's element count, row-major.
-    state: HashMap<String, Vec<f32>>,
+    /// `v.NAME` (moments). Each has its parameter's shape, dtype and device.
+    state: HashMap<String, Tensor>,
     cfg: SolverConfig,
     /// The run's length (the cosine schedule's end).
     max_iter: usize,
@@ -242,19 +245,41 @@ pub struct OptimizerConfig {
     pub max_iter: usize,
 }
 
-/// Gradients on the host, in the optimiser's parameter order (`None`: no gradient).
-pub struct HostGradients {
-    values: Vec<Option<Vec<f32>>>,
-    /// Global L2 norm of all of them, before clipping.
+/// One step's gradients, on the parameters' device, in the optimiser's parameter order
+/// (`None`: no gradient), with their global L2 norm.
+pub struct Gradients {
+    values: Vec<Option<Tensor>>,
+    /// Global L2 norm of all of them, before clipping (summed in f64).
     pub norm: f64,
+}
+
+impl Gradients {
+    /// Gradients in an optimiser's parameter order ([`Optimizer::params`]); computes the norm
+    /// on their device and reads back that one scalar.
+    pub fn new(values: Vec<Option<Tensor>>) -> candle_core::Result<Self> {
+        let squares: Vec<Tensor> = values
+            .iter()
+            .flatten()
+            .map(|g| g.to_dtype(DType::F64)?.sqr()?.sum_all())
+            .collect::<candle_core::Result<_>>()?;
+        let norm =
+            if squares.is_empty() { 0.0 } else { Tensor::stack(&squares, 0)?.sum_all()?.to_scalar::<f64>()?.sqrt() };
+        Ok(Self { values, norm })
+    }
+
+    /// The gradient tensors, in parameter order.
+    pub fn values(&self) -> &[Option<Tensor>] {
+        &self.values
+    }
 }
 
 /// State key of AdamW's update count.
 const ADAM_STEPS: &str = "__adamw_steps";
 
-/// A tensor's elements as a host vector (row-major).
-fn host(t: &Tensor) -> candle_core::Result<Vec<f32>> {
-    t.flatten_all()?.to_dtype(DType::F32)?.to_vec1::<f32>()
+/// `x * factor` for an f32 `factor` (passed through f64 exactly, so Candle's `affine` multiplies
+/// by the same f32 the host loop used).
+fn scale(x: &Tensor, factor: f32) -> candle_core::Result<Tensor> {
+    x.affine(f64::from(factor), 0.0)
 }
 
 impl Optimizer {
@@ -265,25 +290,26 @@ impl Optimizer {
         Self { params, state: HashMap::new(), cfg, max_iter, adam_steps: 0, trait_steps: 0, fixed_lr: None }
     }
 
-    /// The gradients of all parameters that have one, pulled to the host once, with their
-    /// global L2 norm (for clipping, and for the caller's non-finite check).
-    pub fn gradients(&self, grads: &GradStore) -> candle_core::Result<HostGradients> {
-        let mut values = Vec::with_capacity(self.params.len());
-        let mut sum = 0f64;
-        for (_, var) in &self.params {
-            let g = grads.get(var.as_tensor()).map(host).transpose()?;
-            if let Some(g) = &g {
-                sum += g.iter().map(|&x| (x as f64) * (x as f64)).sum::<f64>();
-            }
-            values.push(g);
-        }
-        Ok(HostGradients { values, norm: sum.sqrt() })
+    /// The optimised variables, by name in name order (the order of [`Gradients`]).
+    pub fn params(&self) -> &[(String, Var)] {
+        &self.params
+    }
+
+    /// The gradient of every parameter in `grads` (still on its device), in parameter order.
+    pub fn collect(&self, grads: &GradStore) -> Vec<Option<Tensor>> {
+        self.params.iter().map(|(_, var)| grads.get(var.as_tensor()).cloned()).collect()
+    }
+
+    /// The gradients of all parameters that have one, with their global L2 norm (for clipping,
+    /// and for the caller's non-finite check): [`Optimizer::collect`] then [`Gradients::new`].
+    pub fn gradients(&self, grads: &GradStore) -> candle_core::Result<Gradients> {
+        Gradients::new(self.collect(grads))
     }
 
     /// One step at `iteration` (which sets the LR through the schedule, unless
     /// `set_learning_rate` fixed it) with gradients from [`Optimizer::gradients`]. A non-finite
     /// norm must be handled by the caller (the trainer skips such steps).
-    pub fn apply(&mut self, grads: HostGradients, iteration: usize) -> candle_core::Result<StepStats> {
+    pub fn apply(&mut self, grads: Gradients, iteration: usize) -> candle_core::Result<StepStats> {
         let grad_norm = grads.norm;
         let lr = self.fixed_lr.unwrap_or_else(|| self.cfg.lr_at(iteration, self.max_iter));
         let clip = match self.cfg.clip_grad_norm {
@@ -295,20 +321,26 @@ impl Optimizer {
         }
         for ((name, var), g) in self.params.iter().zip(grads.values) {
             let Some(g) = g else { continue };
-            let mut w = host(var.as_tensor())?;
-            let n = w.len();
+            if g.dims() != var.dims() {
+                candle_core::bail!("gradient of {name} has shape {:?}, the parameter {:?}", g.dims(), var.dims());
+            }
+            let g = g.to_dtype(var.dtype())?;
+            let w = var.as_tensor();
+            let g = if clip != 1.0 { scale(&g, clip)? } else { g };
             let wd = if var.rank() >= 2 { self.cfg.weight_decay as f32 } else { 0.0 };
             let lr32 = lr as f32;
-            match self.cfg.optimizer {
+            let updated = match self.cfg.optimizer {
                 OptimizerKind::Sgd => {
                     let mu = self.cfg.momentum as f32;
-                    let fresh = mu == 0.0 || !self.state.contains_key(name);
-                    let v = self.state.entry(name.clone()).or_insert_with(|| vec![0.0; n]);
-                    for i in 0..n {
-                        let gi = g[i] * clip + wd * w[i];
-                        v[i] = if fresh { gi } else { mu * v[i] + gi };
-                        w[i] -= lr32 * v[i];
-                    }
+                    // PyTorch: d_p = g + wd w; v = mu v + d_p (v = d_p at the first step).
+                    let g = if wd != 0.0 { (g + scale(w, wd)?)? } else { g };
+                    let v = match self.state.get(name) {
+                        Some(v) if mu != 0.0 => (scale(v, mu)? + g)?,
+                        _ => g,
+                    };
+                    let w = (w - scale(&v, lr32)?)?;
+                    self.state.insert(name.clone(), v);
+                    w
                 }
                 OptimizerKind::AdamW => {
                     let (b1, b2) = (self.cfg.betas.0 as f32, self.cfg.betas.1 as f32);
@@ -318,20 +350,28 @@ impl Optimizer {
                     let step_size = (lr / c1) as f32;
                     let eps = self.cfg.eps as f32;
                     let decay = 1.0 - lr32 * wd;
-                    let mut m = self.state.remove(&format!("m.{name}")).unwrap_or_else(|| vec![0.0; n]);
-                    let mut v = self.state.remove(&format!("v.{name}")).unwrap_or_else(|| vec![0.0; n]);
-                    for i in 0..n {
-                        let gi = g[i] * clip;
-                        m[i] = b1 * m[i] + (1.0 - b1) * gi;
-                        v[i] = b2 * v[i] + (1.0 - b2) * gi * gi;
-                        // PyTorch: denom = sqrt(v) / sqrt(c2) + eps; w -= (lr / c1) m / denom.
-                        w[i] = w[i] * decay - step_size * m[i] / (v[i].sqrt() / sqrt_c2 + eps);
-                    }
-                    self.state.insert(format!("m.{name}"), m);
-                    self.state.insert(format!("v.{name}"), v);
+                    let (m_key, v_key) = (format!("m.{name}"), format!("v.{name}"));
+                    // m = b1 m + (1 - b1) g; v = b2 v + ((1 - b2) g) g (zero state at the start).
+                    let m_new = scale(&g, 1.0 - b1)?;
+                    let m = match self.state.get(&m_key) {
+                        Some(m) => (scale(m, b1)? + m_new)?,
+                        None => m_new,
+                    };
+                    let v_new = (scale(&g, 1.0 - b2)? * &g)?;
+                    let v = match self.state.get(&v_key) {
+                        Some(v) => (scale(v, b2)? + v_new)?,
+                        None => v_new,
+                    };
+                    // PyTorch: denom = sqrt(v) / sqrt(c2) + eps; w = w (1 - lr wd) - (lr / c1) m / denom.
+                    let sqrt_c2 = Tensor::new(sqrt_c2, w.device())?.to_dtype(w.dtype())?;
+                    let denom = v.sqrt()?.broadcast_div(&sqrt_c2)?.affine(1.0, f64::from(eps))?;
+                    let w = (scale(w, decay)? - (scale(&m, step_size)? / denom)?)?;
+                    self.state.insert(m_key, m);
+                    self.state.insert(v_key, v);
+                    w
                 }
-            }
-            var.set(&Tensor::from_vec(w, var.shape(), var.device())?.to_dtype(var.dtype())?)?;
+            };
+            var.set(&updated)?;
         }
         Ok(StepStats { grad_norm, lr })
     }
@@ -345,13 +385,12 @@ impl Optimizer {
         self.params.iter().find(|(p, _)| p == name).map(|(_, v)| v)
     }
 
-    /// Saves the state buffers (each in its parameter's shape) and AdamW's update count to a
-    /// safetensors file.
+    /// Saves the state buffers (each in its parameter's shape, copied to the host) and AdamW's
+    /// update count to a safetensors file.
     pub fn save(&self, path: &Path) -> candle_core::Result<()> {
         let mut out = HashMap::new();
         for (key, values) in &self.state {
-            let var = self.param_of(key).expect("state keys are created from parameter names");
-            out.insert(key.clone(), Tensor::from_slice(values, var.shape(), &Device::Cpu)?);
+            out.insert(key.clone(), values.to_device(&Device::Cpu)?);
         }
         if self.cfg.optimizer == OptimizerKind::AdamW {
             out.insert(ADAM_STEPS.into(), Tensor::new(&[self.adam_steps as f64], &Device::Cpu)?);
@@ -393,7 +432,7 @@ impl Optimizer {
                     var.dims()
                 );
             }
-            state.insert(key, host(&t)?);
+            state.insert(key, t.to_dtype(var.dtype())?.to_device(var.device())?);
         }
         self.state = state;
         self.adam_steps = adam_steps;
@@ -411,12 +450,12 @@ impl candle_nn::Optimizer for Optimizer {
         Ok(Optimizer::new(named, config.solver, config.max_iter))
     }
 
-    /// One step at the optimiser's own schedule position (one per call): the gradients pulled
-    /// to the host, clipped, and applied; a step whose gradient norm is not finite is skipped.
+    /// One step at the optimiser's own schedule position (one per call): the gradients clipped
+    /// and applied; a step whose gradient norm is not finite is skipped.
     fn step(&mut self, grads: &GradStore) -> candle_core::Result<()> {
-        let host = self.gradients(grads)?;
-        if host.norm.is_finite() {
-            self.apply(host, self.trait_steps)?;
+        let grads = self.gradients(grads)?;
+        if grads.norm.is_finite() {
+            self.apply(grads, self.trait_steps)?;
         }
         self.trait_steps += 1;
         Ok(())
@@ -476,8 +515,7 @@ mod tests {
             // loss = sum(w) + sum(b): gradient 1 everywhere.
             let loss = (w.as_tensor().sum_all()? + b.as_tensor().sum_all()?)?;
             let grads = loss.backward()?;
-            let host = opt.gradients(&grads)?;
-            opt.apply(host, it)?;
+            opt.apply(opt.gradients(&grads)?, it)?;
         }
         // w (decayed): g1 = 1 + 0.01 w0; v1 = g1; w1 = w0 - 0.1 v1.
         //             g2 = 1 + 0.01 w1; v2 = 0.5 v1 + g2; w2 = w1 - 0.1 v2.
@@ -522,8 +560,7 @@ mod tests {
         for it in 0..3 {
             let loss = (w.as_tensor().sqr()?.sum_all()? + b.as_tensor().sum_all()?)?;
             let grads = loss.backward()?;
-            let host = opt.gradients(&grads)?;
-            opt.apply(host, it)?;
+            opt.apply(opt.gradients(&grads)?, it)?;
             let t = it as i32 + 1;
             let (c1, c2) = (1.0 - 0.9f64.powi(t), 1.0 - 0.999f64.powi(t));
             for k in 0..4 {
@@ -556,8 +593,7 @@ mod tests {
         let run = |opt: &mut Optimizer, w: &Var, from: usize, to: usize| -> candle_core::Result<()> {
             for it in from..to {
                 let grads = w.as_tensor().sqr()?.sum_all()?.backward()?;
-                let host = opt.gradients(&grads)?;
-                opt.apply(host, it)?;
+                opt.apply(opt.gradients(&grads)?, it)?;
             }
             Ok(())
         };
@@ -581,6 +617,129 @@ mod tests {
         Ok(())
     }
 
+    /// The former host implementation of one step (gradients pulled to the host, one fused f32
+    /// loop per parameter, weights uploaded), kept as the reference the device update must
+    /// reproduce. `state`: SGD momentum or AdamW (m, v) per parameter; `t`: AdamW's step count.
+    fn host_reference_step(
+        cfg: &SolverConfig,
+        params: &[(String, Var)],
+        state: &mut HashMap<String, Vec<f32>>,
+        t: i32,
+        grads: &GradStore,
+        lr: f64,
+    ) -> candle_core::Result<()> {
+        let host = |t: &Tensor| t.flatten_all()?.to_vec1::<f32>();
+        let mut values = Vec::new();
+        let mut sum = 0f64;
+        for (_, var) in params {
+            let g = grads.get(var.as_tensor()).map(host).transpose()?;
+            if let Some(g) = &g {
+                sum += g.iter().map(|&x| (x as f64) * (x as f64)).sum::<f64>();
+            }
+            values.push(g);
+        }
+        let norm = sum.sqrt();
+        let clip = match cfg.clip_grad_norm {
+            Some(max) if norm > max => (max / (norm + 1e-6)) as f32,
+            _ => 1.0,
+        };
+        for ((name, var), g) in params.iter().zip(values) {
+            let Some(g) = g else { continue };
+            let mut w = host(var.as_tensor())?;
+            let n = w.len();
+            let wd = if var.rank() >= 2 { cfg.weight_decay as f32 } else { 0.0 };
+            let lr32 = lr as f32;
+            match cfg.optimizer {
+                OptimizerKind::Sgd => {
+                    let mu = cfg.momentum as f32;
+                    let fresh = mu == 0.0 || !state.contains_key(name);
+                    let v = state.entry(name.clone()).or_insert_with(|| vec![0.0; n]);
+                    for i in 0..n {
+                        let gi = g[i] * clip + wd * w[i];
+                        v[i] = if fresh { gi } else { mu * v[i] + gi };
+                        w[i] -= lr32 * v[i];
+                    }
+                }
+                OptimizerKind::AdamW => {
+                    let (b1, b2) = (cfg.betas.0 as f32, cfg.betas.1 as f32);
+                    let c1 = 1.0 - cfg.betas.0.powi(t);
+                    let sqrt_c2 = (1.0 - cfg.betas.1.powi(t)).sqrt() as f32;
+                    let step_size = (lr / c1) as f32;
+                    let eps = cfg.eps as f32;
+                    let decay = 1.0 - lr32 * wd;
+                    let mut m = state.remove(&format!("m.{name}")).unwrap_or_else(|| vec![0.0; n]);
+                    let mut v = state.remove(&format!("v.{name}")).unwrap_or_else(|| vec![0.0; n]);
+                    for i in 0..n {
+                        let gi = g[i] * clip;
+                        m[i] = b1 * m[i] + (1.0 - b1) * gi;
+                        v[i] = b2 * v[i] + (1.0 - b2) * gi * gi;
+                        w[i] = w[i] * decay - step_size * m[i] / (v[i].sqrt() / sqrt_c2 + eps);
+                    }
+                    state.insert(format!("m.{name}"), m);
+                    state.insert(format!("v.{name}"), v);
+                }
+            }
+            var.set(&Tensor::from_vec(w, var.shape(), var.device())?)?;
+        }
+        Ok(())
+    }
+
+    #[test]
+    fn the_device_update_is_bit_identical_to_the_host_loop_it_replaced() -> candle_core::Result<()> {
+        use rand::{Rng, SeedableRng};
+        let dev = Device::Cpu;
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+        let mut random = |n: usize| -> Vec<f32> { (0..n).map(|_| rng.random_range(-2.0f32..2.0)).collect() };
+        let base = SolverConfig { base_lr: 0.05, warmup_iters: 3, ..Default::default() };
+        let cases = [
+            ("sgd, clipping on", SolverConfig { clip_grad_norm: Some(0.5), ..base.clone() }),
+            ("sgd, no clipping", SolverConfig { clip_grad_norm: None, ..base.clone() }),
+            ("sgd, no momentum", SolverConfig { momentum: 0.0, weight_decay: 0.0, ..base.clone() }),
+            (
+                "adamw, clipping on",
+                SolverConfig { optimizer: OptimizerKind::AdamW, clip_grad_norm: Some(0.5), ..base.clone() },
+            ),
+            ("adamw, no clipping", SolverConfig { optimizer: OptimizerKind::AdamW, clip_grad_norm: None, ..base }),
+        ];
+        for (what, cfg) in cases {
+            // Two parameters of rank 2 (decayed) and one of rank 1 (not); a loss whose gradient
+            // depends on the weights, so the steps differ.
+            let init = [(vec![3, 5], random(15)), (vec![4, 2], random(8)), (vec![6], random(6))];
+            let coeffs = Tensor::from_vec(random(15), (3, 5), &dev)?;
+            let make = || -> candle_core::Result<Vec<(String, Var)>> {
+                init.iter()
+                    .enumerate()
+                    .map(|(k, (shape, v))| Ok((format!("p{k}"), Var::from_slice(v, shape.as_slice(), &dev)?)))
+                    .collect()
+            };
+            let loss = |p: &[(String, Var)]| -> candle_core::Result<Tensor> {
+                let a = (p[0].1.as_tensor() * &coeffs)?.sqr()?.sum_all()?;
+                let b = p[1].1.as_tensor().powf(3.0)?.sum_all()?;
+                let c = p[2].1.as_tensor().sin()?.sum_all()?;
+                (a + b)? + c
+            };
+            let device_params = make()?;
+            let host_params = make()?;
+            let mut opt = Optimizer::new(device_params.clone(), cfg.clone(), 20);
+            let mut state = HashMap::new();
+            for it in 0..6 {
+                let grads = loss(&device_params)?.backward()?;
+                opt.apply(opt.gradients(&grads)?, it)?;
+                let grads = loss(&host_params)?.backward()?;
+                host_reference_step(&cfg, &host_params, &mut state, it as i32 + 1, &grads, cfg.lr_at(it, 20))?;
+                for ((name, d), (_, h)) in device_params.iter().zip(&host_params) {
+                    let (d, h) = (
+                        d.as_tensor().flatten_all()?.to_vec1::<f32>()?,
+                        h.as_tensor().flatten_all()?.to_vec1::<f32>()?,
+                    );
+                    let same = d.iter().zip(&h).all(|(a, b)| a.to_bits() == b.to_bits());
+                    assert!(same, "{what}, step {it}, {name}: {d:?} vs {h:?}");
+                }
+            }
+        }
+        Ok(())
+    }
+
     #[test]
     fn clipping_scales_the_global_norm() -> candle_core::Result<()> {
         let dev = Device::Cpu;
@@ -597,8 +756,7 @@ mod tests {
         // gradient (3, 4): norm 5, clipped to norm 1 -> step (-0.6, -0.8).
         let coeffs = Tensor::from_slice(&[3.0f32, 4.0], 2, &dev)?;
         let grads = (w.as_tensor() * &coeffs)?.sum_all()?.backward()?;
-        let host = opt.gradients(&grads)?;
-        let stats = opt.apply(host, 0)?;
+        let stats = opt.apply(opt.gradients(&grads)?, 0)?;
         assert!((stats.grad_norm - 5.0).abs() < 1e-9);
         let got: Vec<f32> = w.as_tensor().to_vec1()?;
         assert!((got[0] + 0.6).abs() < 1e-5 && (got[1] + 0.8).abs() < 1e-5, "{got:?}");
@@ -644,8 +802,8 @@ mod tests {
         let mut by_apply = Optimizer::new(vec![("param.00000".into(), q.clone())], solver, 10);
         for it in 0..3 {
             by_trait.step(&p.as_tensor().sqr()?.sum_all()?.backward()?)?;
-            let host = by_apply.gradients(&q.as_tensor().sqr()?.sum_all()?.backward()?)?;
-            by_apply.apply(host, it)?;
+            let grads = by_apply.gradients(&q.as_tensor().sqr()?.sum_all()?.backward()?)?;
+            by_apply.apply(grads, it)?;
         }
         assert_eq!(p.as_tensor().to_vec1::<f32>()?, q.as_tensor().to_vec1::<f32>()?);
         Ok(())
