@@ -62,6 +62,14 @@ pub enum TrainError {
     /// The data loader's threads stopped.
     #[error("the data loader stopped: {0}")]
     Loader(String),
+    /// A data-parallel collective failed (another rank stopped, NCCL reported an error).
+    #[error("rank {rank}: {reason}")]
+    Parallel {
+        /// This process's (or thread's) rank.
+        rank: usize,
+        /// What failed.
+        reason: String,
+    },
 }
 
 impl TrainError {
@@ -75,9 +83,11 @@ impl TrainError {
             | TrainError::Checkpoint { .. } => true,
             TrainError::Detector(e) => e.is_bad_input(),
             TrainError::Prepared(e) => e.is_bad_input(),
-            TrainError::Candle(_) | TrainError::Write { .. } | TrainError::NonFinite { .. } | TrainError::Loader(_) => {
-                false
-            }
+            TrainError::Candle(_)
+            | TrainError::Write { .. }
+            | TrainError::NonFinite { .. }
+            | TrainError::Loader(_)
+            | TrainError::Parallel { .. } => false,
         }
     }
 }

@@ -39,11 +39,13 @@ pub mod error;
 pub mod loader;
 /// SGD / AdamW, LR schedules, clipping.
 pub mod optim;
+/// Data-parallel training: gradient synchronisation (in-process threads, NCCL).
+pub mod parallel;
 /// The training loop.
 pub mod trainer;
 
 pub use augment::AugmentConfig;
 pub use config::{DataConfig, RunConfig, TrainConfig};
 pub use error::{Result, TrainError};
-pub use optim::{LrSchedule, Optimizer, OptimizerConfig, OptimizerKind, SolverConfig};
+pub use optim::{Gradients, LrSchedule, Optimizer, OptimizerConfig, OptimizerKind, SolverConfig};
 pub use trainer::{Start, StepLog, TrainEvent, TrainJob, TrainSummary, Trainer};

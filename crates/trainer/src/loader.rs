@@ -3,8 +3,11 @@
 //! delivered in iteration order.
 //!
 //! Everything random about iteration `i` (which frames, which flips, scale and crop) is derived
-//! from `(seed, i)` alone, so a resumed run sees exactly the batches an uninterrupted one would,
-//! whatever the number of workers.
+//! from `(seed, i)` and the frame's position in the batch alone, so a resumed run sees exactly
+//! the batches an uninterrupted one would, whatever the number of workers, and a data-parallel
+//! rank can build just its shard of the batch: rank `r` of `n` takes positions
+//! `r B/n .. (r+1) B/n` of the global batch of `B` frames, each augmented exactly as a single
+//! process would augment it.
 
 use std::sync::Arc;
 use std::sync::mpsc::{Receiver, SyncSender, sync_channel};
@@ -57,8 +60,11 @@ impl FrameRef {
 /// Settings of a [`Loader`].
 #[derive(Clone, Debug)]
 pub struct LoaderConfig {
-    /// Images per batch (the paper: 4).
+    /// Images per global batch (the paper: 4), over all data-parallel ranks.
     pub batch_size: usize,
+    /// This rank's shard: `(rank, world_size)`; `(0, 1)` is the whole batch. `batch_size` must
+    /// be a multiple of `world_size` (the trainer checks).
+    pub shard: (usize, usize),
     /// Output crop size (width, height) in prepared pixels.
     pub crop: (usize, usize),
     /// Augmentation.
@@ -82,8 +88,8 @@ const TAG_EPOCH: u64 = 1;
 /// The stream tag of augmentation.
 const TAG_AUGMENT: u64 = 2;
 
-/// Builds the batch of `iteration` (used by the workers, and directly by tests). Every dataset
-/// shares one grid (checked by the caller).
+/// Builds this rank's shard of the batch of `iteration` (used by the workers, and directly by
+/// tests). Every dataset shares one grid (checked by the caller).
 /// Each frame's record is checked against its checksum first (an error names the file and the
 /// frame; docs/BENCHMARKS.md measures the cost against a training step).
 pub fn make_batch(
@@ -96,20 +102,23 @@ pub fn make_batch(
     let grid = datasets[0].grid();
     let (w, h) = (grid.width as usize, grid.height as usize);
     let b = cfg.batch_size;
+    let (rank, world) = cfg.shard;
+    let per_rank = b / world.max(1);
     let mut batch = Batch {
         iteration,
         width: cw,
         height: ch,
-        radar: Vec::with_capacity(b * cw * ch),
-        bev: Vec::with_capacity(3 * b * cw * ch),
-        targets: Vec::with_capacity(b),
-        frames: Vec::with_capacity(b),
+        radar: Vec::with_capacity(per_rank * cw * ch),
+        bev: Vec::with_capacity(3 * per_rank * cw * ch),
+        targets: Vec::with_capacity(per_rank),
+        frames: Vec::with_capacity(per_rank),
     };
-    let mut rng = ChaCha8Rng::seed_from_u64(derive_seed(cfg.seed, TAG_AUGMENT, iteration as u64));
     // Epoch `e` visits `frames` in an order shuffled by (seed, e); cache the current epoch's.
     let mut cached: Option<(usize, Vec<FrameRef>)> = None;
-    for k in 0..b {
+    for k in rank * per_rank..(rank + 1) * per_rank {
         let pos = iteration * b + k;
+        // Each position of the stream has its own augmentation draws.
+        let mut rng = ChaCha8Rng::seed_from_u64(derive_seed(cfg.seed, TAG_AUGMENT, pos as u64));
         let epoch = pos / frames.len();
         if cached.as_ref().map(|c| c.0) != Some(epoch) {
             let mut order = frames.to_vec();

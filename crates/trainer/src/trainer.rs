@@ -8,7 +8,7 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::time::Instant;
 
-use candle_core::Device;
+use candle_core::{Device, Tensor, Var};
 use detector::{DataProvenance, Detector, TrainState, derive_seed, evaluate};
 use radiate_io::prepared::PreparedDataset;
 use rand::SeedableRng;
@@ -21,7 +21,8 @@ use crate::checkpoint;
 use crate::config::TrainConfig;
 use crate::error::{Result, TrainError, write_err};
 use crate::loader::{Batch, FrameRef, Loader, LoaderConfig};
-use crate::optim::Optimizer;
+use crate::optim::{Gradients, Optimizer};
+use crate::parallel::{DEFAULT_BUCKET_ELEMS, GradSync, all_reduce_gradients, average_vars, broadcast_vars};
 
 /// The stream tag of each iteration's sampling randomness (RPN and RoI sampling) in
 /// [`derive_seed`].
@@ -172,6 +173,14 @@ pub fn subsample(frames: &[usize], max: usize) -> Vec<usize> {
 
 /// A run set up and ready to train: data opened, config resolved (from the checkpoint on
 /// resume), model and optimiser built and restored.
+///
+/// Data-parallel ([`Trainer::data_parallel`]): every rank builds the same trainer on its own
+/// device with its rank of a [`GradSync`] group. Rank 0 owns the run folder (it alone deletes,
+/// truncates and writes: config, metrics, checkpoints, evaluations, the chart); the others read
+/// the config and checkpoint it wrote. Each rank trains on its shard of every batch
+/// (`data.batch_size` is the global batch, split evenly), gradients are averaged over the ranks
+/// before the optimiser step, and the BatchNorm running statistics after it, so all ranks hold
+/// the same weights and rank 0's checkpoint resumes every rank exactly.
 pub struct Trainer {
     cfg: TrainConfig,
     out: PathBuf,
@@ -184,13 +193,31 @@ pub struct Trainer {
     average: Option<WeightAverage>,
     state: TrainState,
     resume_from: Option<PathBuf>,
+    /// The data-parallel group (`None`: a single process).
+    sync: Option<Box<dyn GradSync>>,
+    /// The BatchNorm running statistics (averaged over ranks after each step), by name.
+    buffers: Vec<(String, Var)>,
 }
 
 impl Trainer {
     /// Opens the data and the run folder, and builds (or, with `Start::Resume`, restores) the
     /// model, optimiser and weight average.
     pub fn new(job: TrainJob) -> Result<Self> {
-        fs::create_dir_all(&job.out).map_err(write_err(&job.out))?;
+        Self::build(job, None)
+    }
+
+    /// One rank of a data-parallel run: as [`Trainer::new`], with rank 0 of `sync` owning the
+    /// run folder, every rank starting from rank 0's weights, and each training on its shard
+    /// of every batch. `data.batch_size` must be a multiple of the world size.
+    pub fn data_parallel(job: TrainJob, sync: Box<dyn GradSync>) -> Result<Self> {
+        Self::build(job, Some(sync))
+    }
+
+    fn build(job: TrainJob, sync: Option<Box<dyn GradSync>>) -> Result<Self> {
+        let lead = sync.as_ref().is_none_or(|s| s.rank() == 0);
+        if lead {
+            fs::create_dir_all(&job.out).map_err(write_err(&job.out))?;
+        }
         let datasets = open_datasets(&job.data)?;
         let dataset = &datasets[0];
         let provenance = DataProvenance {
@@ -198,12 +225,32 @@ impl Trainer {
             classes: dataset.classes().to_vec(),
             prepare_config: dataset.sequences().first().map(|s| s.index().config.clone()).unwrap_or_default(),
         };
+        // Rank 0 prepares the folder (deletes a forced run, truncates the log on resume) before
+        // the other ranks read from it.
+        if !lead && let Some(sync) = &sync {
+            sync.barrier()?;
+        }
         let (cfg, mut state, resume_from) = match &job.start {
-            Start::Resume { iterations } => resume(&job.out, *iterations)?,
-            Start::New { config, force } => fresh(&job.out, config, *force, &provenance)?,
+            Start::Resume { iterations } => resume(&job.out, *iterations, lead)?,
+            Start::New { config, force } => fresh(&job.out, config, *force && lead, &provenance, lead)?,
         };
         state.config_toml = cfg.to_toml_string();
-        checkpoint::write_atomic(&job.out.join("config.toml"), state.config_toml.as_bytes())?;
+        if lead {
+            checkpoint::write_atomic(&job.out.join("config.toml"), state.config_toml.as_bytes())?;
+            if let Some(sync) = &sync {
+                sync.barrier()?;
+            }
+        }
+        if let Some(sync) = &sync {
+            let world = sync.world_size();
+            if cfg.data.batch_size % world != 0 {
+                return Err(TrainError::Config(format!(
+                    "data.batch_size = {}: not a multiple of the {world} data-parallel ranks (each rank trains on an \
+                     equal share of the batch)",
+                    cfg.data.batch_size
+                )));
+            }
+        }
         if state.data.grid != provenance.grid || state.data.classes != provenance.classes {
             return Err(data_error(&job.data[0], "grid or classes differ from the data this run was trained on"));
         }
@@ -247,6 +294,11 @@ impl Trainer {
             let optimizer = dir.join(detector::checkpoint::OPTIMIZER_FILE);
             opt.load(&optimizer).map_err(|e| checkpoint_error(&optimizer, e))?;
         }
+        let buffers = batch_norm_statistics(&det);
+        if let Some(sync) = &sync {
+            broadcast_vars(sync.as_ref(), opt.params(), 0)?;
+            broadcast_vars(sync.as_ref(), &buffers, 0)?;
+        }
         let average = match (&resume_from, state.average_count) {
             (Some(dir), Some(count)) => {
                 let path = dir.join(detector::checkpoint::AVERAGE_FILE);
@@ -266,7 +318,14 @@ impl Trainer {
             average,
             state,
             resume_from,
+            sync,
+            buffers,
         })
+    }
+
+    /// `(rank, world size)`; `(0, 1)` for a single process.
+    fn shard(&self) -> (usize, usize) {
+        self.sync.as_ref().map_or((0, 1), |s| (s.rank(), s.world_size()))
     }
 
     /// The resolved config of the run.
@@ -287,13 +346,20 @@ impl Trainer {
             augment: self.cfg.augment.clone(),
             seed: self.state.seed,
             workers: self.cfg.data.workers,
+            shard: self.shard(),
         };
+        let lead = self.shard().0 == 0;
         let start_iteration = self.state.iteration;
         let train_count = self.train_frames.len();
         let frames = std::mem::take(&mut self.train_frames);
         let mut loader = Loader::start(Arc::clone(&self.datasets), frames, loader_cfg, start_iteration);
         let log_path = self.out.join("metrics.jsonl");
-        let mut log = OpenOptions::new().create(true).append(true).open(&log_path).map_err(write_err(&log_path))?;
+        // Only rank 0 writes the run folder.
+        let mut log = if lead {
+            Some(OpenOptions::new().create(true).append(true).open(&log_path).map_err(write_err(&log_path))?)
+        } else {
+            None
+        };
 
         let total = self.cfg.run.iterations;
         on_event(TrainEvent::Started { iteration: start_iteration, total });
@@ -305,6 +371,9 @@ impl Trainer {
             let it = self.state.iteration;
             let batch = loader.next_batch()?;
             let outcome = self.step(&batch, it)?;
+            if let Some(sync) = &self.sync {
+                average_vars(sync.as_ref(), &self.buffers)?;
+            }
             self.state.iteration += 1;
             self.update_average()?;
             let mut line = None;
@@ -313,7 +382,11 @@ impl Trainer {
                     self.state.skipped_steps += 1;
                     consecutive_bad += 1;
                     let names: Vec<String> = batch.frames.iter().map(|f| f.name(&self.datasets)).collect();
-                    write_line(&mut log, &log_path, &json!({ "iteration": it, "skipped": reason, "frames": names }))?;
+                    write_line(
+                        log.as_mut(),
+                        &log_path,
+                        &json!({ "iteration": it, "skipped": reason, "frames": names }),
+                    )?;
                     on_event(TrainEvent::Skipped { iteration: it, reason: &reason, frames: &names });
                     if consecutive_bad >= self.cfg.run.max_consecutive_nonfinite {
                         return Err(TrainError::NonFinite { count: consecutive_bad, iteration: it, reason });
@@ -324,7 +397,7 @@ impl Trainer {
                     if it % self.cfg.run.log_period == 0 || self.state.iteration == total {
                         let elapsed = started.elapsed().as_secs_f64();
                         let rate = (self.state.iteration - start_iteration) as f64 / elapsed.max(1e-9);
-                        write_line(&mut log, &log_path, &step.to_json(it, rate, elapsed))?;
+                        write_line(log.as_mut(), &log_path, &step.to_json(it, rate, elapsed))?;
                         line = Some(step.log);
                     }
                 }
@@ -334,9 +407,11 @@ impl Trainer {
             let eval_now = !self.eval_frames.is_empty()
                 && ((at_end && self.cfg.run.final_eval)
                     || (self.cfg.run.eval_period > 0 && self.state.iteration % self.cfg.run.eval_period == 0));
-            if at_end || self.state.iteration % self.cfg.run.checkpoint_period == 0 || eval_now {
+            if (at_end || self.state.iteration % self.cfg.run.checkpoint_period == 0 || eval_now)
+                && let Some(log) = log.as_mut()
+            {
                 if eval_now {
-                    let ap50 = self.evaluate(&mut log, &log_path, on_event)?;
+                    let ap50 = self.evaluate(log, &log_path, on_event)?;
                     final_ap50 = Some(ap50);
                 }
                 last_checkpoint =
@@ -350,6 +425,11 @@ impl Trainer {
             }
         }
         drop(loader);
+        if !lead {
+            // The checkpoint rank 0 wrote last.
+            let dir = format!("iter_{:07}", self.state.iteration);
+            last_checkpoint = self.out.join("checkpoints").join(dir);
+        }
         let train_seconds = started.elapsed().as_secs_f64();
         let ran = self.state.iteration - start_iteration;
         Ok(TrainSummary {
@@ -371,23 +451,50 @@ impl Trainer {
     /// was skipped for a non-finite loss or gradient.
     fn step(&mut self, batch: &Batch, it: usize) -> Result<std::result::Result<Step, String>> {
         let det = &self.det;
-        let (radar, bev) = det.inputs(&batch.radar, &batch.bev, self.cfg.data.batch_size, batch.height, batch.width)?;
+        let images = batch.targets.len();
+        let (radar, bev) = det.inputs(&batch.radar, &batch.bev, images, batch.height, batch.width)?;
         let targets: Vec<ImageTargets> =
             batch.targets.iter().map(|(b, c)| ImageTargets { boxes: b.clone(), classes: c.clone() }).collect();
-        let mut rng = ChaCha8Rng::seed_from_u64(derive_seed(self.state.seed, TAG_SAMPLING, it as u64));
+        // Rank r of n samples from stream `it n + r` (a single process: `it`).
+        let (rank, world) = self.shard();
+        let stream = (it * world + rank) as u64;
+        let mut rng = ChaCha8Rng::seed_from_u64(derive_seed(self.state.seed, TAG_SAMPLING, stream));
         let losses = det.loss(&radar, bev.as_ref(), &targets, &mut rng)?;
-        let loss = losses.total.to_scalar::<f32>()?;
+        let (rpn_fg, roi_fg) = (losses.stats.rpn.fg, losses.stats.roi.fg);
+        // The loss parts: this process's, or their mean over the ranks (the global batch's),
+        // which also makes every rank take the same skip decision.
+        let (loss, parts, rpn_fg, roi_fg) = match &self.sync {
+            None => {
+                let loss = losses.total.to_scalar::<f32>()?;
+                let parts = [&losses.rpn_cls, &losses.rpn_reg, &losses.roi_cls, &losses.roi_reg]
+                    .map(|t| t.to_scalar::<f32>().unwrap_or(f32::NAN));
+                (loss, parts, rpn_fg, roi_fg)
+            }
+            Some(sync) => {
+                let dev = losses.total.device();
+                let counts = Tensor::new(&[rpn_fg as f32, roi_fg as f32], dev)?;
+                let parts = [&losses.total, &losses.rpn_cls, &losses.rpn_reg, &losses.roi_cls, &losses.roi_reg];
+                let local = Tensor::cat(&[Tensor::stack(&parts, 0)?.to_dtype(candle_core::DType::F32)?, counts], 0)?;
+                let v = sync.all_reduce_sum(&local)?.to_vec1::<f32>()?;
+                let mean = |k: usize| v[k] / world as f32;
+                (mean(0), [mean(1), mean(2), mean(3), mean(4)], v[5].round() as usize, v[6].round() as usize)
+            }
+        };
         if !loss.is_finite() {
             return Ok(Err(format!("non-finite loss {loss}")));
         }
         let grads = losses.total.backward()?;
-        let host = self.opt.gradients(&grads)?;
-        if !host.norm.is_finite() {
-            return Ok(Err(format!("non-finite gradient norm {}", host.norm)));
+        let grads = match &self.sync {
+            None => self.opt.gradients(&grads)?,
+            Some(sync) => {
+                let local = self.opt.collect(&grads);
+                Gradients::new(all_reduce_gradients(sync.as_ref(), self.opt.params(), local, DEFAULT_BUCKET_ELEMS)?)?
+            }
+        };
+        if !grads.norm.is_finite() {
+            return Ok(Err(format!("non-finite gradient norm {}", grads.norm)));
         }
-        let s = self.opt.apply(host, it)?;
-        let parts = [&losses.rpn_cls, &losses.rpn_reg, &losses.roi_cls, &losses.roi_reg]
-            .map(|t| t.to_scalar::<f32>().unwrap_or(f32::NAN));
+        let s = self.opt.apply(grads, it)?;
         let log = StepLog {
             loss,
             rpn_cls: parts[0],
@@ -397,7 +504,7 @@ impl Trainer {
             lr: s.lr,
             grad_norm: s.grad_norm,
         };
-        Ok(Ok(Step { log, rpn_fg: losses.stats.rpn.fg, roi_fg: losses.stats.roi.fg }))
+        Ok(Ok(Step { log, rpn_fg, roi_fg }))
     }
 
     /// Adds the current weights to the average when `run.average_from` says so.
@@ -420,7 +527,7 @@ impl Trainer {
         let done = self.state.iteration;
         let frames = self.eval_frames.len();
         let eval = json!({ "stats": ev.overall.stats, "ap50": ap50, "frames": frames, "fps": inference.fps });
-        write_line(log, log_path, &json!({ "iteration": done, "eval": eval }))?;
+        write_line(Some(log), log_path, &json!({ "iteration": done, "eval": eval }))?;
         on_event(TrainEvent::Evaluated { done, ap50, ap: ev.overall.stats[0], frames });
         if self.state.best_ap50.is_none_or(|b| ap50 > b) {
             self.state.best_ap50 = Some(ap50);
@@ -478,10 +585,22 @@ fn open_datasets(dirs: &[PathBuf]) -> Result<Vec<Arc<PreparedDataset>>> {
     Ok(datasets)
 }
 
+/// The BatchNorm running statistics of a model (its non-trainable variables), by name.
+fn batch_norm_statistics(det: &Detector) -> Vec<(String, Var)> {
+    let data = det.varmap.data().lock().expect("VarMap lock poisoned");
+    let mut vars: Vec<(String, Var)> = data
+        .iter()
+        .filter(|(name, _)| name.ends_with(".running_mean") || name.ends_with(".running_var"))
+        .map(|(n, v)| (n.clone(), v.clone()))
+        .collect();
+    vars.sort_by(|a, b| a.0.cmp(&b.0));
+    vars
+}
+
 /// The state of a run resumed from its last checkpoint, with its saved config (only the length
-/// may change); the metrics log is cut back to the checkpoint, so a resumed log has no
-/// duplicate or orphaned rows.
-fn resume(out: &Path, iterations: Option<usize>) -> Result<(TrainConfig, TrainState, Option<PathBuf>)> {
+/// may change); with `lead` (rank 0 or a single process) the metrics log is cut back to the
+/// checkpoint, so a resumed log has no duplicate or orphaned rows.
+fn resume(out: &Path, iterations: Option<usize>, lead: bool) -> Result<(TrainConfig, TrainState, Option<PathBuf>)> {
     let dir = detector::checkpoint::last(out).map_err(|e| TrainError::Run {
         path: out.to_path_buf(),
         reason: format!("--resume needs a run with a checkpoint: {e}"),
@@ -490,7 +609,9 @@ fn resume(out: &Path, iterations: Option<usize>) -> Result<(TrainConfig, TrainSt
     let mut cfg = TrainConfig::from_toml_str(&state.config_toml)
         .map_err(|e| TrainError::Run { path: dir.clone(), reason: format!("saved config: {e}") })?;
     cfg.run.iterations = iterations.unwrap_or(cfg.run.iterations).max(state.iteration);
-    truncate_metrics(&out.join("metrics.jsonl"), state.iteration)?;
+    if lead {
+        truncate_metrics(&out.join("metrics.jsonl"), state.iteration)?;
+    }
     Ok((cfg, state, Some(dir)))
 }
 
@@ -514,15 +635,17 @@ fn truncate_metrics(path: &Path, done: usize) -> Result<()> {
     Ok(())
 }
 
-/// The state of a new run. A folder that holds a run's files is refused, unless `force`, which
-/// deletes them first.
+/// The state of a new run. With `lead` (rank 0 or a single process), a folder that holds a
+/// run's files is refused, unless `force`, which deletes them first; the other ranks only
+/// build the state (rank 0 has prepared the folder).
 fn fresh(
     out: &Path,
     config: &TrainConfig,
     force: bool,
     provenance: &DataProvenance,
+    lead: bool,
 ) -> Result<(TrainConfig, TrainState, Option<PathBuf>)> {
-    let present: Vec<&str> = RUN_FILES.iter().copied().filter(|f| out.join(f).exists()).collect();
+    let present: Vec<&str> = RUN_FILES.iter().copied().filter(|f| lead && out.join(f).exists()).collect();
     if !present.is_empty() {
         if !force {
             return Err(TrainError::Run {
@@ -562,8 +685,12 @@ fn checkpoint_error(path: &Path, e: candle_core::Error) -> TrainError {
     TrainError::Checkpoint { path: path.to_path_buf(), reason: e.to_string() }
 }
 
-fn write_line(log: &mut File, path: &Path, value: &serde_json::Value) -> Result<()> {
-    writeln!(log, "{value}").map_err(write_err(path))
+/// Appends a metrics line (`None`: a rank other than 0, which writes nothing).
+fn write_line(log: Option<&mut File>, path: &Path, value: &serde_json::Value) -> Result<()> {
+    match log {
+        Some(log) => writeln!(log, "{value}").map_err(write_err(path)),
+        None => Ok(()),
+    }
 }
 
 /// Draws `RUN/training.png` from `RUN/metrics.jsonl`: the loss parts above, AP50 below.
