@@ -38,3 +38,19 @@ fn train_print_config_resolves_the_paper_preset_without_training() {
     let v = json_of(&["train", "--config", "tiny", "--print-config", "--iterations", "7", "--fusion", "late"]);
     assert_eq!((v["run"]["iterations"].as_u64(), v["backbone"]["fusion"].as_str()), (Some(7), Some("late")));
 }
+
+#[test]
+fn train_gpus_without_the_cuda_feature_is_a_usage_error_naming_the_flag() {
+    // The CI build has no `cuda` feature, so no NCCL: `--gpus` must say so before touching the
+    // data or the run folder (exit code 2: the user's request cannot be served by this build).
+    if cfg!(feature = "cuda") {
+        return;
+    }
+    let out = Command::new(BIN)
+        .args(["train", "--gpus", "2", "--data", "/nonexistent", "--out", "/nonexistent/run"])
+        .output()
+        .expect("radfuse runs");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{stderr}");
+    assert!(stderr.contains("--gpus") && stderr.contains("cuda"), "{stderr}");
+}

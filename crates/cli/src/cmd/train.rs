@@ -1,7 +1,10 @@
 //! `radfuse train`: trains a detector on a prepared dataset (the `trainer` crate), showing its
-//! progress events as a progress bar and log lines, and writes RUN/summary.json.
+//! progress events as a progress bar and log lines, and writes RUN/summary.json. With
+//! `--gpus N` it is the data-parallel launcher: it starts itself N times, one rank per GPU
+//! (`--rank`, NCCL), and waits for them.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command};
 
 use anyhow::Context as _;
 use indicatif::{ProgressBar, ProgressStyle};
@@ -55,6 +58,20 @@ pub struct Args {
     /// Device: cpu or cuda:N.
     #[arg(long, default_value = "cpu")]
     pub device: String,
+    /// Data-parallel training on GPUs 0..N (builds with the `cuda` feature): one process per
+    /// GPU, NCCL gradient all-reduce, data.batch_size split evenly over the GPUs (it is the
+    /// global batch), rank 0 writing the run folder. Replaces --device.
+    #[arg(long, conflicts_with_all = ["print_config", "rank"])]
+    pub gpus: Option<usize>,
+    /// (Set by the --gpus launcher.) This process's data-parallel rank.
+    #[arg(long, hide = true, requires_all = ["world_size", "nccl_id"])]
+    pub rank: Option<usize>,
+    /// (Set by the --gpus launcher.) The number of ranks.
+    #[arg(long, hide = true)]
+    pub world_size: Option<usize>,
+    /// (Set by the --gpus launcher.) The file through which rank 0 hands out the NCCL id.
+    #[arg(long, hide = true)]
+    pub nccl_id: Option<PathBuf>,
     /// No progress bar.
     #[arg(long)]
     pub quiet: bool,
@@ -65,6 +82,9 @@ pub struct Args {
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
+    if let Some(gpus) = args.gpus {
+        return launch(gpus);
+    }
     let start = if args.resume {
         Start::Resume { iterations: args.iterations }
     } else {
@@ -97,14 +117,22 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let Some(out) = args.out else { return usage!("radfuse train needs --out") };
     let device = detector::parse_device(&args.device)?;
     let job = TrainJob { data: args.data, start, out: out.clone(), device };
-    let bar = if args.quiet { ProgressBar::hidden() } else { ProgressBar::no_length() };
+    let trainer = match (args.rank, args.world_size, &args.nccl_id) {
+        (Some(rank), Some(world_size), Some(id)) => data_parallel_rank(job, rank, world_size, id)?,
+        _ => Trainer::new(job)?,
+    };
+    let lead = args.rank.unwrap_or(0) == 0;
+    let bar = if args.quiet || !lead { ProgressBar::hidden() } else { ProgressBar::no_length() };
     bar.set_style(
         ProgressStyle::with_template("{bar:30} {pos}/{len} it  {per_sec}  ETA {eta}  {msg}")
             .expect("valid progress template"),
     );
-    let summary = Trainer::new(job)?.run(&mut |event| show(&bar, event));
+    let summary = trainer.run(&mut |event| show(&bar, event));
     bar.finish_and_clear();
     let summary = summary?;
+    if !lead {
+        return Ok(());
+    }
     let text = serde_json::to_string_pretty(&summary)?;
     let summary_path = out.join("summary.json");
     radiate_io::atomic::write_atomic(&summary_path, text.as_bytes())
@@ -146,5 +174,97 @@ fn show(bar: &ProgressBar, event: TrainEvent<'_>) {
             bar.println(format!("iteration {done}: AP50 {ap50:.4} AP {ap:.4} on {frames} frames"));
         }
         TrainEvent::Checkpoint { .. } => {}
+    }
+}
+
+/// One rank of a `--gpus` run: joins the NCCL group through the launcher's id file.
+#[cfg(feature = "cuda")]
+fn data_parallel_rank(job: TrainJob, rank: usize, world_size: usize, id: &Path) -> anyhow::Result<Trainer> {
+    let sync = trainer::parallel::NcclSync::new(&job.device, rank, world_size, id)
+        .with_context(|| format!("joining the NCCL group as rank {rank} of {world_size}"))?;
+    Ok(Trainer::data_parallel(job, Box::new(sync))?)
+}
+
+#[cfg(not(feature = "cuda"))]
+fn data_parallel_rank(_: TrainJob, _: usize, _: usize, _: &Path) -> anyhow::Result<Trainer> {
+    usage!("--rank: data-parallel training needs a radfuse built with --features cuda (NCCL)")
+}
+
+/// `--gpus N`: starts this program once per GPU with the same arguments, `--device cuda:R`
+/// and the rank flags, and waits for all; when one fails the others are stopped.
+fn launch(gpus: usize) -> anyhow::Result<()> {
+    if !cfg!(feature = "cuda") {
+        return usage!("--gpus: data-parallel training needs a radfuse built with --features cuda (NCCL)");
+    }
+    if gpus == 0 {
+        return usage!("--gpus 0: expected at least one GPU");
+    }
+    let exe = std::env::current_exe().context("finding the radfuse executable")?;
+    let id = std::env::temp_dir().join(format!("radfuse-nccl-{}.id", std::process::id()));
+    let _ = std::fs::remove_file(&id);
+    let args = rank_args(std::env::args().skip(1));
+    let mut children: Vec<(usize, Child)> = Vec::with_capacity(gpus);
+    for rank in 0..gpus {
+        let mut cmd = Command::new(&exe);
+        cmd.args(&args)
+            .args(["--device", &format!("cuda:{rank}"), "--rank", &rank.to_string()])
+            .args(["--world-size", &gpus.to_string(), "--nccl-id"])
+            .arg(&id);
+        let child = cmd.spawn().with_context(|| format!("starting rank {rank}: {}", exe.display()))?;
+        children.push((rank, child));
+    }
+    // Wait for every rank; the first failure stops the rest (a rank waiting in a collective
+    // for a dead peer would otherwise wait forever).
+    let mut failed: Option<String> = None;
+    while !children.is_empty() {
+        let mut k = 0;
+        while k < children.len() {
+            match children[k].1.try_wait().context("waiting for a rank")? {
+                Some(status) => {
+                    let (rank, _) = children.remove(k);
+                    if !status.success() && failed.is_none() {
+                        failed = Some(format!("rank {rank} exited with {status}"));
+                        for (_, other) in &mut children {
+                            let _ = other.kill();
+                        }
+                    }
+                }
+                None => k += 1,
+            }
+        }
+        std::thread::sleep(std::time::Duration::from_millis(100));
+    }
+    let _ = std::fs::remove_file(&id);
+    match failed {
+        Some(why) => anyhow::bail!("data-parallel training failed: {why} (its error is above)"),
+        None => Ok(()),
+    }
+}
+
+/// The launcher's arguments without `--gpus N` and `--device D` (in either `--flag value` or
+/// `--flag=value` form), which each rank gets its own of.
+fn rank_args(args: impl Iterator<Item = String>) -> Vec<String> {
+    let mut out = Vec::new();
+    let mut skip_value = false;
+    for arg in args {
+        if std::mem::take(&mut skip_value) {
+            continue;
+        }
+        match arg.as_str() {
+            "--gpus" | "--device" => skip_value = true,
+            a if a.starts_with("--gpus=") || a.starts_with("--device=") => {}
+            _ => out.push(arg),
+        }
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn rank_args_drop_the_launcher_flags() {
+        let args = ["train", "--gpus", "2", "--data", "d", "--device=cuda:0", "--out", "o", "--device", "cpu"];
+        let got = super::rank_args(args.iter().map(|s| s.to_string()));
+        assert_eq!(got, ["train", "--data", "d", "--out", "o"]);
     }
 }
