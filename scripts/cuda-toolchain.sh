@@ -8,7 +8,8 @@
 # What it does:
 #   1. pip-installs pinned CUDA 13.0 wheels into <root>/pkgs (they all unpack into one CUDA_HOME-like
 #      tree, <root>/pkgs/nvidia/cu13: bin/nvcc, nvvm/, include/, lib/);
-#   2. adds the unversioned .so links the linker wants (wheels ship only libcublas.so.13 etc.);
+#   2. adds the unversioned .so links the linker wants (wheels ship only libcublas.so.13 etc.; NCCL's
+#      wheel unpacks beside the toolkit, into <root>/pkgs/nvidia/nccl, and is linked into lib/);
 #   3. generates a link stub for the driver library libcuda.so (PyPI has no driver), from the
 #      functions cudarc declares, into lib/stubs/ (soname libcuda.so.1, so the real driver is the one
 #      loaded at run time) and an identical copy named libcuda.so.1 into <root>/no-gpu/ for running
@@ -36,6 +37,7 @@ wheels=(
   nvidia-cuda-nvrtc==13.0.88    # libnvrtc.so.13 (cudarc's nvrtc feature links it)
   nvidia-cublas==13.0.2.14      # cublas headers, libcublas(Lt).so.13
   nvidia-curand==10.4.0.35      # curand headers, libcurand.so.10
+  nvidia-nccl-cu13==2.28.9      # libnccl.so.2 (cudarc's nccl feature links it: data-parallel training)
 )
 
 say() { printf 'cuda-toolchain: %s\n' "$*"; }
@@ -50,7 +52,7 @@ want="$(printf '%s\n' "${wheels[@]%% *}" | sort | tr '\n' ' ')"
 if [[ -f "$stamp" && "$(cat "$stamp")" == "$want" && -x "$home/bin/nvcc" ]]; then
   say "wheels already installed in $root/pkgs"
 else
-  say "installing ${#wheels[@]} wheels into $root/pkgs (about 1.2 GB unpacked)"
+  say "installing ${#wheels[@]} wheels into $root/pkgs (about 1.6 GB unpacked)"
   rm -rf "$root/pkgs"
   python3 -m pip install --quiet --disable-pip-version-check --root-user-action=ignore --no-deps --target "$root/pkgs" \
     "${wheels[@]%% *}"
@@ -67,6 +69,10 @@ for so in libcublas.so.13 libcublasLt.so.13 libcurand.so.10 libnvrtc.so.13 libcu
   [[ -f "$lib/$so" ]] || die "missing $lib/$so"
   ln -sfn "$so" "$lib/${so%%.so*}.so"
 done
+nccl="$root/pkgs/nvidia/nccl/lib/libnccl.so.2"
+[[ -f "$nccl" ]] || die "missing $nccl (nvidia-nccl-cu13)"
+ln -sfn "$nccl" "$lib/libnccl.so"    # for the linker
+ln -sfn "$nccl" "$lib/libnccl.so.2"  # the soname, for running CUDA builds here (gpu-dry-run)
 
 # 3. The libcuda.so link stub: one function per driver symbol cudarc declares.
 cudarc_src="$(cd "$repo" && cargo metadata --format-version 1 --locked --features cli/cuda 2>/dev/null |

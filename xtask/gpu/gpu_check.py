@@ -20,6 +20,8 @@ runs, printing one summary line per check and writing DIR/gpu.json:
   train          `radfuse train --config paper` at batch 4 on cuda:0: step time (median after the
                  first two), peak GPU memory (floor: <= 150 ms per step)
   eval           `radfuse eval` of that run on the test split: frames/s
+  train/gpus1    `radfuse train --gpus 1` (tiny, 3 iterations): the data-parallel launcher, the NCCL
+                 rendezvous and every collective of a step on one rank; checkpoint and log written
 It finishes in about 3-4 minutes on one H100 (hard budget --budget, default 330 s).
 
 `--dry-run-cpu` (what `cargo xtask gpu-dry-run` runs on a machine without a GPU, with the no-GPU
@@ -42,7 +44,7 @@ import threading
 import time
 
 HERE = os.path.dirname(os.path.abspath(__file__))
-NEEDED = ["libcuda.so.1", "libcublas.so.13", "libcublasLt.so.13", "libcurand.so.10", "libcudart.so.13"]
+NEEDED = ["libcuda.so.1", "libcublas.so.13", "libcublasLt.so.13", "libcurand.so.10", "libcudart.so.13", "libnccl.so.2"]
 TOL = 1e-4
 
 
@@ -353,6 +355,29 @@ def train_and_eval(report, bins, env, work, data, dry, iterations, timeout_train
     return chk.done(ok, summary, frames_per_second=fps, frames=int(m.group(1)) if m else None)
 
 
+def data_parallel(report, bins, env, work, data, timeout):
+    """`radfuse train --gpus 1`: the launcher, NCCL's rendezvous and collectives on one rank."""
+    chk = Check(report, "train/gpus1")
+    run_dir = os.path.join(work, "run-gpus1")
+    cfg = os.path.join(work, "gpus1.toml")
+    with open(cfg, "w") as f:
+        f.write('preset = "tiny"\n[data]\nbatch_size = 2\n'
+                "[run]\niterations = 3\nlog_period = 1\ncheckpoint_period = 3\neval_period = 0\nfinal_eval = false\n")
+    cmd = [bins["radfuse"], "train", "--gpus", "1", "--data", data, "--config", cfg, "--out", run_dir, "--quiet"]
+    t0 = time.time()
+    code, out = run(cmd, env, timeout)
+    rows = []
+    metrics = os.path.join(run_dir, "metrics.jsonl")
+    if os.path.exists(metrics):
+        with open(metrics) as f:
+            rows = [json.loads(line) for line in f if line.strip()]
+    ckpt = os.path.exists(os.path.join(run_dir, "checkpoints", "iter_0000003", "model.safetensors"))
+    ok = code == 0 and ckpt and len(rows) == 3
+    summary = (f"3 iterations on 1 rank in {time.time() - t0:.1f} s, checkpoint written"
+               if ok else f"radfuse train --gpus 1 exit {code}, {len(rows)} metrics rows, checkpoint {ckpt}:\n{tail(out)}")
+    return chk.done(ok, summary, rows=len(rows), checkpoint=ckpt)
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--bundle", default=os.path.join(HERE, "bundle.tar.xz"))
@@ -412,6 +437,8 @@ def main():
         train_budget = min(150 if not dry else 900, left(30))
         results.append(train_and_eval(report, bins, env, work, data, dry,
                                       2 if dry else args.iterations, train_budget, max(20, min(60, left(5)))))
+        if not dry:
+            results.append(data_parallel(report, bins, env, work, data, max(20, min(60, left(0)))))
     report["seconds"] = round(time.time() - start, 1)
     report["passed"] = all(results)
     report.save()
