@@ -33,6 +33,8 @@ pub mod average;
 pub mod checkpoint;
 /// The training config and its presets.
 pub mod config;
+/// The optimiser's in-place CPU update.
+mod cpu_step;
 /// The crate's error type.
 pub mod error;
 /// The deterministic background batch loader.

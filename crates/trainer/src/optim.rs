@@ -10,6 +10,8 @@ use candle_core::backprop::GradStore;
 use candle_core::{DType, Device, Tensor, Var};
 use serde::{Deserialize, Serialize};
 
+use crate::cpu_step;
+
 /// Optimiser and schedule settings. Defaults: the paper (SGD, LR 0.02, batch 4) and detectron2's
 /// solver defaults where the paper is silent (momentum 0.9, weight decay 1e-4, linear warm-up
 /// from 0.001 over 1000 iterations, step decay by 0.1).
@@ -210,12 +212,13 @@ pub struct StepStats {
 /// `w -= lr wd w + lr m_hat / (sqrt(v_hat) + eps)` with bias-corrected moments), decay on rank
 /// >= 2 parameters only.
 ///
-/// Gradients, state and weights stay on the parameters' device: the update is a short chain of
-/// Candle element-wise ops per parameter (Candle's own kernels on CUDA), and the only value read
+/// Gradients, state and weights stay on the parameters' device: on CUDA the update is a short
+/// chain of Candle element-wise ops per parameter (Candle's own kernels), and the only value read
 /// back per step is the global gradient norm (one `f64`), which clipping and the caller's
-/// non-finite check need. Each op rounds as the former host loop did (same f32 operations in the
-/// same order), so CPU results are bit-identical to it (tested against it below);
-/// docs/BENCHMARKS.md compares the step times.
+/// non-finite check need. f32 parameters on the CPU are updated in place by fused parallel loops
+/// (`cpu_step`), which skip the chain's temporaries. Both round as the former host loop did (same
+/// f32 operations in the same order), so their results are bit-identical to it and to each other
+/// (tested below); docs/BENCHMARKS.md compares the step times.
 pub struct Optimizer {
     /// Trainable variables by name, in name order (deterministic iteration).
     params: Vec<(String, Var)>,
@@ -233,6 +236,9 @@ pub struct Optimizer {
     /// A learning rate set through `candle_nn::Optimizer::set_learning_rate`, replacing the
     /// schedule.
     fixed_lr: Option<f64>,
+    /// Whether f32 parameters on the CPU take the in-place fast path ([`cpu_step`]); off only
+    /// in the test that checks both paths agree.
+    cpu_fast_path: bool,
 }
 
 /// The `candle_nn::Optimizer` config of [`Optimizer`]: the solver settings and the run length
@@ -257,6 +263,17 @@ impl Gradients {
     /// Gradients in an optimiser's parameter order ([`Optimizer::params`]); computes the norm
     /// on their device and reads back that one scalar.
     pub fn new(values: Vec<Option<Tensor>>) -> candle_core::Result<Self> {
+        if values.iter().flatten().all(cpu_step::applies) {
+            // On the CPU: each tensor's sum of squares on the host, in parallel over tensors,
+            // added in parameter order (the same sums as the device path below, without f64
+            // copies of every gradient).
+            use rayon::prelude::*;
+            let present: Vec<&Tensor> = values.iter().flatten().collect();
+            let sums: Vec<f64> =
+                present.par_iter().map(|g| cpu_step::sum_of_squares(g)).collect::<candle_core::Result<_>>()?;
+            let norm = sums.iter().fold(0.0, |acc, s| acc + s).sqrt();
+            return Ok(Self { values, norm });
+        }
         let squares: Vec<Tensor> = values
             .iter()
             .flatten()
@@ -273,6 +290,60 @@ impl Gradients {
     }
 }
 
+/// One parameter's update on the CPU, in place of the weights and state buffers
+/// ([`cpu_step`]): the same arithmetic as the tensor-op chain of [`Optimizer::apply`] (`adam_steps` already counts this step).
+fn cpu_update(
+    cfg: &SolverConfig,
+    adam_steps: u64,
+    state: &mut HashMap<String, Tensor>,
+    name: &str,
+    w: &Tensor,
+    g: &Tensor,
+    (clip, lr): (f32, f64),
+) -> candle_core::Result<()> {
+    let wd = if w.rank() >= 2 { cfg.weight_decay as f32 } else { 0.0 };
+    let lr32 = lr as f32;
+    match cfg.optimizer {
+        OptimizerKind::Sgd => {
+            let mu = cfg.momentum as f32;
+            let fresh = mu == 0.0 || !state.contains_key(name);
+            let v = state_buffer(state, name.to_string(), w)?;
+            v.inplace_op3(g, w, &cpu_step::SgdMomentum { clip, wd, mu, fresh })?;
+            w.inplace_op2(v, &cpu_step::SgdStep { lr: lr32 })?;
+        }
+        OptimizerKind::AdamW => {
+            let (b1, b2) = (cfg.betas.0 as f32, cfg.betas.1 as f32);
+            let t = adam_steps as i32;
+            let c1 = 1.0 - cfg.betas.0.powi(t);
+            let sqrt_c2 = (1.0 - cfg.betas.1.powi(t)).sqrt() as f32;
+            let step = cpu_step::AdamStep {
+                decay: 1.0 - lr32 * wd,
+                step_size: (lr / c1) as f32,
+                sqrt_c2,
+                eps: cfg.eps as f32,
+            };
+            let m = state_buffer(state, format!("m.{name}"), w)?.clone();
+            let v = state_buffer(state, format!("v.{name}"), w)?.clone();
+            m.inplace_op2(g, &cpu_step::AdamMoment { clip, beta: b1, square: false })?;
+            v.inplace_op2(g, &cpu_step::AdamMoment { clip, beta: b2, square: true })?;
+            w.inplace_op3(&m, &v, &step)?;
+        }
+    }
+    Ok(())
+}
+
+/// The state buffer `key`, created as zeros shaped like `w` on first use.
+fn state_buffer<'a>(
+    state: &'a mut HashMap<String, Tensor>,
+    key: String,
+    w: &Tensor,
+) -> candle_core::Result<&'a Tensor> {
+    Ok(match state.entry(key) {
+        std::collections::hash_map::Entry::Occupied(e) => e.into_mut(),
+        std::collections::hash_map::Entry::Vacant(e) => e.insert(w.zeros_like()?),
+    })
+}
+
 /// State key of AdamW's update count.
 const ADAM_STEPS: &str = "__adamw_steps";
 
@@ -287,7 +358,23 @@ impl Optimizer {
     /// must be left out by the caller. `max_iter` is the run's length (the cosine schedule's end).
     pub fn new(mut params: Vec<(String, Var)>, cfg: SolverConfig, max_iter: usize) -> Self {
         params.sort_by(|a, b| a.0.cmp(&b.0));
-        Self { params, state: HashMap::new(), cfg, max_iter, adam_steps: 0, trait_steps: 0, fixed_lr: None }
+        Self {
+            params,
+            state: HashMap::new(),
+            cfg,
+            max_iter,
+            adam_steps: 0,
+            trait_steps: 0,
+            fixed_lr: None,
+            cpu_fast_path: true,
+        }
+    }
+
+    /// Turns the in-place CPU update off (`false`: f32 CPU parameters take the tensor-op chain
+    /// that other devices run) or back on (the default). The weights are bit-identical either
+    /// way; the switch exists for side-by-side timing (the `optim_step` example).
+    pub fn use_cpu_fast_path(&mut self, on: bool) {
+        self.cpu_fast_path = on;
     }
 
     /// The optimised variables, by name in name order (the order of [`Gradients`]).
@@ -326,6 +413,10 @@ impl Optimizer {
             }
             let g = g.to_dtype(var.dtype())?;
             let w = var.as_tensor();
+            if self.cpu_fast_path && cpu_step::applies(w) {
+                cpu_update(&self.cfg, self.adam_steps, &mut self.state, name, w, &g.contiguous()?, (clip, lr))?;
+                continue;
+            }
             let g = if clip != 1.0 { scale(&g, clip)? } else { g };
             let wd = if var.rank() >= 2 { self.cfg.weight_decay as f32 } else { 0.0 };
             let lr32 = lr as f32;
@@ -685,7 +776,7 @@ mod tests {
     }
 
     #[test]
-    fn the_device_update_is_bit_identical_to_the_host_loop_it_replaced() -> candle_core::Result<()> {
+    fn both_update_paths_are_bit_identical_to_the_host_loop_they_replaced() -> candle_core::Result<()> {
         use rand::{Rng, SeedableRng};
         let dev = Device::Cpu;
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
@@ -718,22 +809,31 @@ mod tests {
                 let c = p[2].1.as_tensor().sin()?.sum_all()?;
                 (a + b)? + c
             };
-            let device_params = make()?;
+            // The in-place CPU path (the default), the tensor-op chain (what CUDA runs) and the
+            // host reference, side by side.
+            let fast_params = make()?;
+            let chain_params = make()?;
             let host_params = make()?;
-            let mut opt = Optimizer::new(device_params.clone(), cfg.clone(), 20);
+            let mut fast = Optimizer::new(fast_params.clone(), cfg.clone(), 20);
+            let mut chain = Optimizer::new(chain_params.clone(), cfg.clone(), 20);
+            chain.use_cpu_fast_path(false);
             let mut state = HashMap::new();
             for it in 0..6 {
-                let grads = loss(&device_params)?.backward()?;
-                opt.apply(opt.gradients(&grads)?, it)?;
+                let grads = loss(&fast_params)?.backward()?;
+                fast.apply(fast.gradients(&grads)?, it)?;
+                let grads = loss(&chain_params)?.backward()?;
+                chain.apply(chain.gradients(&grads)?, it)?;
                 let grads = loss(&host_params)?.backward()?;
                 host_reference_step(&cfg, &host_params, &mut state, it as i32 + 1, &grads, cfg.lr_at(it, 20))?;
-                for ((name, d), (_, h)) in device_params.iter().zip(&host_params) {
-                    let (d, h) = (
-                        d.as_tensor().flatten_all()?.to_vec1::<f32>()?,
-                        h.as_tensor().flatten_all()?.to_vec1::<f32>()?,
-                    );
-                    let same = d.iter().zip(&h).all(|(a, b)| a.to_bits() == b.to_bits());
-                    assert!(same, "{what}, step {it}, {name}: {d:?} vs {h:?}");
+                for (path, params) in [("in-place", &fast_params), ("tensor-op", &chain_params)] {
+                    for ((name, d), (_, h)) in params.iter().zip(&host_params) {
+                        let (d, h) = (
+                            d.as_tensor().flatten_all()?.to_vec1::<f32>()?,
+                            h.as_tensor().flatten_all()?.to_vec1::<f32>()?,
+                        );
+                        let same = d.iter().zip(&h).all(|(a, b)| a.to_bits() == b.to_bits());
+                        assert!(same, "{what}, {path} path, step {it}, {name}: {d:?} vs {h:?}");
+                    }
                 }
             }
         }
