@@ -20,6 +20,8 @@ enum Command {
     // Subcommands are added here, one variant per module of `cmd`, in pipeline order.
     /// Generate synthetic RADIATE sequences (the embedded default dataset).
     Synth(cmd::synth::Args),
+    /// Compare synthetic with real RADIATE sequences on named radar and Lidar statistics.
+    SynthReport(cmd::synth_report::Args),
     /// Summarise a RADIATE sequence frame by frame (sync, Lidar points, objects); --json for JSON.
     Inspect(cmd::inspect::Args),
     /// Draw a radar frame with its synced Lidar points and annotated boxes as PNG.
@@ -56,6 +58,7 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     let result: anyhow::Result<()> = match cli.command {
         Command::Synth(args) => cmd::synth::run(args),
+        Command::SynthReport(args) => cmd::synth_report::run(args),
         Command::Inspect(args) => cmd::inspect::run(args),
         Command::Render(args) => cmd::render::run(args),
         Command::Bev(args) => cmd::bev::run(args),

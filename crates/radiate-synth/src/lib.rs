@@ -8,6 +8,8 @@
 
 mod lidar;
 mod radar;
+/// The realism report: named radar and Lidar statistics of real and synthetic sequences compared.
+pub mod realism;
 mod scene;
 mod weather;
 mod writer;

@@ -38,7 +38,7 @@ const LOW_OBJECT_M: f64 = 1.7;
 const LOOKS: u32 = 1;
 /// Grey levels per dB of displayed power and the grey level of the mean receiver noise ([fit]
 /// to the histogram of the real sample, docs/SYNTHETIC.md).
-const GREY_PER_DB: f64 = 3.1;
+pub(crate) const GREY_PER_DB: f64 = 3.1;
 const NOISE_GREY: f64 = 27.0;
 /// Per-column receiver gain jitter (dB, standard deviation): the vertical streaks of real polar
 /// images.

@@ -23,6 +23,8 @@ pub mod prepare;
 pub mod render;
 /// `radfuse synth`: synthetic RADIATE sequences.
 pub mod synth;
+/// `radfuse synth-report`: synthetic against real sequences on named realism statistics.
+pub mod synth_report;
 /// `radfuse train`: train the detector on a prepared dataset.
 pub mod train;
 
@@ -48,6 +50,9 @@ fn is_bad_input(cause: &(dyn Error + 'static)) -> bool {
     }
     if let Some(e) = cause.downcast_ref::<radiate_synth::SynthError>() {
         return matches!(e, radiate_synth::SynthError::Config(_));
+    }
+    if let Some(e) = cause.downcast_ref::<radiate_synth::realism::RealismError>() {
+        return e.is_bad_input();
     }
     if let Some(e) = cause.downcast_ref::<detector::DetectorError>() {
         return e.is_bad_input();

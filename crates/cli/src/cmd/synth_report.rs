@@ -1,0 +1,57 @@
+//! `radfuse synth-report`: the realism report, synthetic sequences against real RADIATE ones on
+//! named radar and Lidar statistics (docs/SYNTHETIC.md, "Realism report").
+
+use std::path::PathBuf;
+
+use anyhow::Context as _;
+use radiate_synth::realism::{self, RealismConfig};
+
+/// Compare synthetic sequences with real RADIATE sequences on named statistics (radar background,
+/// speckle, bright and linear structure, range profile, object contrast, objects per frame; Lidar
+/// points, ranges, rings, elevation, intensity): prints real, synthetic and their ratio.
+#[derive(clap::Args, Debug)]
+pub struct Args {
+    /// Real RADIATE sequence, or a folder of sequences (repeatable).
+    #[arg(long, required = true)]
+    pub real: Vec<PathBuf>,
+    /// Synthetic sequence, or a folder of sequences (repeatable; `radfuse synth --out`).
+    #[arg(long, required = true)]
+    pub synth: Vec<PathBuf>,
+    /// Radar frames measured per sequence, evenly spaced (default 12).
+    #[arg(long)]
+    pub frames: Option<usize>,
+    /// TOML file with every `RealismConfig` field (thresholds); --frames overrides it.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Write the whole report (config, both measurements, rows) as JSON here.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Overwrite --out if it exists.
+    #[arg(long)]
+    pub force: bool,
+}
+
+pub fn run(args: Args) -> anyhow::Result<()> {
+    let mut config = match &args.config {
+        Some(path) => {
+            let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+            toml::from_str::<RealismConfig>(&text).with_context(|| format!("parsing {}", path.display()))?
+        }
+        None => RealismConfig::default(),
+    };
+    if let Some(n) = args.frames {
+        config.frames_per_sequence = n;
+    }
+    if let Some(out) = &args.out {
+        super::refuse_existing(out, args.force)?;
+    }
+    let real = realism::measure(&args.real, &config).context("measuring the real sequences")?;
+    let synth = realism::measure(&args.synth, &config).context("measuring the synthetic sequences")?;
+    let report = realism::compare(real, synth, &config);
+    print!("{}", realism::format_table(&report));
+    if let Some(out) = &args.out {
+        super::write_output(out, serde_json::to_string_pretty(&report)?.as_bytes())?;
+        println!("wrote {}", out.display());
+    }
+    Ok(())
+}

@@ -1,0 +1,710 @@
+//! The realism report: named radar and Lidar statistics measured on RADIATE sequences (real or
+//! synthetic, read through radiate-io), and the comparison of two such measurements (real,
+//! synthetic, their ratio). `radfuse synth-report` prints it; docs/SYNTHETIC.md explains every
+//! statistic and holds its output on the vendored real sample.
+
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+
+use coco_eval::obb::Obb;
+use radiate_io::{LidarPoint, Object, Sequence, SyncConfig};
+use serde::{Deserialize, Serialize};
+
+/// Errors of the realism measurement.
+#[derive(Debug, thiserror::Error)]
+pub enum RealismError {
+    /// A sequence, image or point cloud could not be read.
+    #[error("measuring {}: {source}", path.display())]
+    Read {
+        /// The sequence folder or file.
+        path: PathBuf,
+        /// What radiate-io reported.
+        #[source]
+        source: radiate_io::Error,
+    },
+    /// A root held no RADIATE sequence, or the sequences held no radar frame.
+    #[error("{}: {what}", path.display())]
+    Empty {
+        /// The root given.
+        path: PathBuf,
+        /// What is missing.
+        what: String,
+    },
+    /// A setting is out of range.
+    #[error("realism config: {0}")]
+    Config(String),
+}
+
+impl RealismError {
+    /// Whether the error is about the user's input (a path, a file, a setting), not a failure
+    /// of the program.
+    pub fn is_bad_input(&self) -> bool {
+        true
+    }
+}
+
+/// Settings of the measurement (TOML/JSON; every field has a default).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RealismConfig {
+    /// Radar frames measured per sequence, evenly spaced over its available frames (all of them
+    /// when it has fewer). 12 keeps a 40-frame synthetic sequence quick and covers the whole
+    /// real sample (18 frames, 3 in the vendored fixture).
+    #[serde(default = "default_frames")]
+    pub frames_per_sequence: usize,
+    /// Grey level from which a radar pixel is "bright": 70 lies between the real sample's 95th
+    /// (57-65) and 99th (86-92) percentiles (docs/SYNTHETIC.md histogram table), so it selects
+    /// structure, not speckle.
+    #[serde(default = "default_bright")]
+    pub bright_grey: u8,
+    /// A bright 8-connected component is a "long linear structure" when its principal-axis
+    /// length (4 standard deviations along the axis) is at least this (m): 8 m is longer than
+    /// any car or van and shorter than a facade, a wall or a fence line.
+    #[serde(default = "default_linear_length")]
+    pub linear_min_length_m: f64,
+    /// ... and its length is at least this many times its width (4 standard deviations across).
+    #[serde(default = "default_linear_aspect")]
+    pub linear_min_aspect: f64,
+}
+
+fn default_frames() -> usize {
+    12
+}
+fn default_bright() -> u8 {
+    70
+}
+fn default_linear_length() -> f64 {
+    8.0
+}
+fn default_linear_aspect() -> f64 {
+    4.0
+}
+
+impl Default for RealismConfig {
+    fn default() -> Self {
+        RealismConfig {
+            frames_per_sequence: default_frames(),
+            bright_grey: default_bright(),
+            linear_min_length_m: default_linear_length(),
+            linear_min_aspect: default_linear_aspect(),
+        }
+    }
+}
+
+impl RealismConfig {
+    fn validate(&self) -> Result<(), RealismError> {
+        let bad = |m: String| Err(RealismError::Config(m));
+        if self.frames_per_sequence == 0 {
+            return bad("frames_per_sequence must be at least 1".into());
+        }
+        if !(self.linear_min_length_m > 0.0 && self.linear_min_length_m <= 100.0) {
+            return bad(format!("linear_min_length_m must be in (0, 100], got {}", self.linear_min_length_m));
+        }
+        if !(self.linear_min_aspect >= 1.0) {
+            return bad(format!("linear_min_aspect must be at least 1, got {}", self.linear_min_aspect));
+        }
+        Ok(())
+    }
+}
+
+/// One named statistic: its name, what it measures, and its unit.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct StatisticDef {
+    /// Dotted name, `radar.` or `lidar.` first.
+    pub name: &'static str,
+    /// One line on what it is.
+    pub description: &'static str,
+}
+
+/// Range bands of the radar range profile (m): the near-range ring, then four bands to 100 m.
+pub const RANGE_BANDS_M: [(f64, f64); 5] = [(0.0, 5.0), (5.0, 20.0), (20.0, 40.0), (40.0, 70.0), (70.0, 100.0)];
+
+/// Every statistic the report measures, in report order.
+pub const STATISTICS: [StatisticDef; 23] = [
+    StatisticDef { name: "radar.grey_mean", description: "mean grey inside the 100 m disc" },
+    StatisticDef { name: "radar.grey_p50", description: "median grey (the background level)" },
+    StatisticDef { name: "radar.grey_p90", description: "90th percentile grey" },
+    StatisticDef { name: "radar.grey_p99", description: "99th percentile grey" },
+    StatisticDef { name: "radar.speckle_std", description: "grey standard deviation of the non-bright pixels" },
+    StatisticDef {
+        name: "radar.speckle_k_shape",
+        description: "K-distribution shape nu of the non-bright pixels' power (3.1 grey per dB), from E[I^2]/E[I]^2 = 2(1 + 1/nu)",
+    },
+    StatisticDef { name: "radar.bright_fraction", description: "fraction of disc pixels at or above bright_grey" },
+    StatisticDef {
+        name: "radar.linear_fraction",
+        description: "fraction of bright pixels in long linear components (length and aspect thresholds)",
+    },
+    StatisticDef { name: "radar.range_0_5m", description: "mean grey 0-5 m (near-range ring)" },
+    StatisticDef { name: "radar.range_5_20m", description: "mean grey 5-20 m" },
+    StatisticDef { name: "radar.range_20_40m", description: "mean grey 20-40 m" },
+    StatisticDef { name: "radar.range_40_70m", description: "mean grey 40-70 m" },
+    StatisticDef { name: "radar.range_70_100m", description: "mean grey 70-100 m" },
+    StatisticDef { name: "radar.object_peak", description: "mean over boxes of the 95th percentile grey inside the box" },
+    StatisticDef {
+        name: "radar.object_contrast",
+        description: "mean grey inside boxes / mean grey in the box's surround (box doubled, minus the box)",
+    },
+    StatisticDef { name: "radar.objects_per_frame", description: "annotated objects per radar frame" },
+    StatisticDef { name: "lidar.points_per_scan", description: "points per synced Lidar scan" },
+    StatisticDef { name: "lidar.range_p50_m", description: "median horizontal range of the points (m)" },
+    StatisticDef { name: "lidar.range_p90_m", description: "90th percentile horizontal range (m)" },
+    StatisticDef { name: "lidar.rings_per_scan", description: "rings with at least one point per scan" },
+    StatisticDef { name: "lidar.elevation_std_deg", description: "standard deviation of the points' elevation angle (deg)" },
+    StatisticDef { name: "lidar.intensity_mean", description: "mean intensity (0-255)" },
+    StatisticDef { name: "lidar.intensity_p90", description: "90th percentile intensity" },
+];
+
+/// What was measured on one set of sequences.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Measurement {
+    /// The sequence folders measured, in order.
+    pub sequences: Vec<PathBuf>,
+    /// Radar frames measured.
+    pub radar_frames: usize,
+    /// Lidar scans measured (the synced scans of those frames that have a CSV).
+    pub lidar_scans: usize,
+    /// Annotated boxes measured.
+    pub boxes: usize,
+    /// Statistic name -> value; absent when nothing could measure it (no Lidar scan, no box).
+    pub values: BTreeMap<String, f64>,
+}
+
+/// One row of the comparison.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Row {
+    /// Statistic name.
+    pub name: String,
+    /// What it measures.
+    pub description: String,
+    /// Value on the real sequences.
+    pub real: Option<f64>,
+    /// Value on the synthetic sequences.
+    pub synth: Option<f64>,
+    /// synth / real (absent when either is absent or real is 0).
+    pub ratio: Option<f64>,
+    /// Whether the ratio lies within [1 / tolerance, tolerance].
+    pub within: Option<bool>,
+}
+
+/// The comparison of a synthetic measurement with a real one.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RealismReport {
+    /// The settings used.
+    pub config: RealismConfig,
+    /// The factor a ratio must lie within to count as matched.
+    pub tolerance: f64,
+    /// The real measurement.
+    pub real: Measurement,
+    /// The synthetic measurement.
+    pub synth: Measurement,
+    /// One row per statistic, in [`STATISTICS`] order.
+    pub rows: Vec<Row>,
+}
+
+/// The factor within which the issue asks every statistic to match (synth / real in [1/1.5, 1.5]).
+pub const TOLERANCE: f64 = 1.5;
+
+/// Measures every sequence under each of `roots` (a sequence folder, or a folder of sequence
+/// folders, as `radfuse prepare` takes).
+pub fn measure(roots: &[PathBuf], config: &RealismConfig) -> Result<Measurement, RealismError> {
+    config.validate()?;
+    let mut dirs = Vec::new();
+    for root in roots {
+        let found = radiate_io::discover(root).map_err(|source| RealismError::Read { path: root.clone(), source })?;
+        if found.sequences.is_empty() {
+            return Err(RealismError::Empty {
+                path: root.clone(),
+                what: "no RADIATE sequence (a folder with meta.json) here or in its sub-folders".into(),
+            });
+        }
+        dirs.extend(found.sequences);
+    }
+    let mut acc = Accumulator::new();
+    let sync = SyncConfig::default();
+    for dir in &dirs {
+        let seq = Sequence::open(dir).map_err(|source| RealismError::Read { path: dir.clone(), source })?;
+        let synced = seq.sync(&sync);
+        for k in spaced(synced.len(), config.frames_per_sequence) {
+            let frame = seq.load(&synced[k]).map_err(|source| RealismError::Read { path: dir.clone(), source })?;
+            let (w, h) = (frame.radar.width() as usize, frame.radar.height() as usize);
+            acc.radar(frame.radar.as_raw(), w, h, &frame.objects, config);
+            if frame.lidar_frame.is_some() {
+                acc.lidar(&frame.points);
+            }
+        }
+    }
+    if acc.radar_frames == 0 {
+        return Err(RealismError::Empty {
+            path: roots.first().cloned().unwrap_or_default(),
+            what: "no available radar frame in the sequences found".into(),
+        });
+    }
+    Ok(acc.finish(dirs))
+}
+
+/// Compares a synthetic measurement with a real one, statistic by statistic.
+pub fn compare(real: Measurement, synth: Measurement, config: &RealismConfig) -> RealismReport {
+    let rows = STATISTICS
+        .iter()
+        .map(|def| {
+            let r = real.values.get(def.name).copied();
+            let s = synth.values.get(def.name).copied();
+            let ratio = match (r, s) {
+                (Some(r), Some(s)) if r != 0.0 => Some(s / r),
+                _ => None,
+            };
+            Row {
+                name: def.name.to_string(),
+                description: def.description.to_string(),
+                real: r,
+                synth: s,
+                ratio,
+                within: ratio.map(|q| (1.0 / TOLERANCE..=TOLERANCE).contains(&q)),
+            }
+        })
+        .collect();
+    RealismReport { config: config.clone(), tolerance: TOLERANCE, real, synth, rows }
+}
+
+/// `n` indices evenly spaced over `0..len` (all of them when `len <= n`).
+fn spaced(len: usize, n: usize) -> Vec<usize> {
+    if len <= n {
+        return (0..len).collect();
+    }
+    let mut v: Vec<usize> = (0..n).map(|i| (i * (len - 1) + (n - 1) / 2) / (n - 1).max(1)).collect();
+    v.dedup();
+    v
+}
+
+/// Radar grid: metres per Cartesian pixel (RADIATE SDK config.yaml `radar_calib.range_res`).
+const PX_M: f64 = 0.173611;
+/// Radius of the radar image's data disc (px): 576 range bins.
+const DISC_PX: f64 = 576.0;
+
+/// Sums over every measured frame; each statistic is a mean over frames (or over boxes, pixels,
+/// points where that is what it names).
+#[derive(Default)]
+struct Accumulator {
+    radar_frames: usize,
+    lidar_scans: usize,
+    boxes: usize,
+    /// Grey histogram of the disc pixels over all frames.
+    hist: Vec<u64>,
+    /// Non-bright pixels: count, sum and sum of squares of grey; sums of power and power^2.
+    bg_n: f64,
+    bg_sum: f64,
+    bg_sq: f64,
+    bg_pow: f64,
+    bg_pow_sq: f64,
+    bright: f64,
+    bright_linear: f64,
+    band_sum: [f64; 5],
+    band_n: [f64; 5],
+    object_peak: f64,
+    inside_sum: f64,
+    inside_n: f64,
+    around_sum: f64,
+    around_n: f64,
+    objects: f64,
+    points: f64,
+    ranges: Vec<f32>,
+    rings: f64,
+    elev_n: f64,
+    elev_sum: f64,
+    elev_sq: f64,
+    intensity_hist: Vec<u64>,
+    intensity_sum: f64,
+}
+
+impl Accumulator {
+    fn new() -> Self {
+        Accumulator { hist: vec![0; 256], intensity_hist: vec![0; 256], ..Accumulator::default() }
+    }
+
+    fn radar(&mut self, img: &[u8], w: usize, h: usize, objects: &[Object], config: &RealismConfig) {
+        self.radar_frames += 1;
+        let (cx, cy) = (w as f64 / 2.0, h as f64 / 2.0);
+        let disc = DISC_PX.min(cx).min(cy);
+        let mut bright_mask = vec![false; w * h];
+        for row in 0..h {
+            for col in 0..w {
+                let (dx, dy) = (col as f64 + 0.5 - cx, row as f64 + 0.5 - cy);
+                let r = dx.hypot(dy);
+                if r >= disc {
+                    continue;
+                }
+                let g = img[row * w + col];
+                self.hist[g as usize] += 1;
+                let r_m = r * PX_M;
+                if let Some(b) = RANGE_BANDS_M.iter().position(|&(lo, hi)| r_m >= lo && r_m < hi) {
+                    self.band_sum[b] += g as f64;
+                    self.band_n[b] += 1.0;
+                }
+                if g >= config.bright_grey {
+                    bright_mask[row * w + col] = true;
+                } else {
+                    let gf = g as f64;
+                    self.bg_n += 1.0;
+                    self.bg_sum += gf;
+                    self.bg_sq += gf * gf;
+                    // Back to linear power through the generator's display law (grey per dB
+                    // fitted to the real sample's histogram), the same for both sides.
+                    let p = 10f64.powf(gf / (10.0 * crate::radar::GREY_PER_DB));
+                    self.bg_pow += p;
+                    self.bg_pow_sq += p * p;
+                }
+            }
+        }
+        let (n_bright, n_linear) = linear_components(&bright_mask, w, h, config);
+        self.bright += n_bright as f64;
+        self.bright_linear += n_linear as f64;
+
+        self.objects += objects.len() as f64;
+        for o in objects {
+            let b = o.bbox;
+            let obb = Obb::new(b.cx as f32, b.cy as f32, b.w as f32, b.h as f32, b.angle as f32);
+            let big = Obb::new(b.cx as f32, b.cy as f32, 2.0 * b.w as f32, 2.0 * b.h as f32, b.angle as f32);
+            let [x0, y0, x1, y1] = big.hull();
+            let (x0, y0) = (x0.floor().max(0.0) as usize, y0.floor().max(0.0) as usize);
+            let (x1, y1) = ((x1.ceil().max(0.0) as usize).min(w), (y1.ceil().max(0.0) as usize).min(h));
+            let mut inside: Vec<u8> = Vec::new();
+            for row in y0..y1 {
+                for col in x0..x1 {
+                    let (px, py) = (col as f32 + 0.5, row as f32 + 0.5);
+                    let g = img[row * w + col];
+                    if obb.contains(px, py) {
+                        inside.push(g);
+                    } else if big.contains(px, py) {
+                        self.around_sum += g as f64;
+                        self.around_n += 1.0;
+                    }
+                }
+            }
+            if inside.is_empty() {
+                continue;
+            }
+            self.boxes += 1;
+            self.inside_sum += inside.iter().map(|&g| g as f64).sum::<f64>();
+            self.inside_n += inside.len() as f64;
+            inside.sort_unstable();
+            self.object_peak += inside[((inside.len() - 1) as f64 * 0.95).round() as usize] as f64;
+        }
+    }
+
+    fn lidar(&mut self, points: &[LidarPoint]) {
+        self.lidar_scans += 1;
+        self.points += points.len() as f64;
+        let mut rings = [false; 256];
+        for p in points {
+            let r = (p.x as f64).hypot(p.y as f64);
+            self.ranges.push(r as f32);
+            rings[p.ring as usize] = true;
+            if r > 0.1 {
+                let e = (p.z as f64).atan2(r).to_degrees();
+                self.elev_n += 1.0;
+                self.elev_sum += e;
+                self.elev_sq += e * e;
+            }
+            let i = p.intensity.clamp(0.0, 255.0);
+            self.intensity_hist[i.round() as usize] += 1;
+            self.intensity_sum += i as f64;
+        }
+        self.rings += rings.iter().filter(|&&r| r).count() as f64;
+    }
+
+    fn finish(mut self, sequences: Vec<PathBuf>) -> Measurement {
+        let mut v = BTreeMap::new();
+        let mut put = |name: &str, value: f64| {
+            if value.is_finite() {
+                v.insert(name.to_string(), value);
+            }
+        };
+        let frames = self.radar_frames as f64;
+        let n_disc: u64 = self.hist.iter().sum();
+        let grey_sum: f64 = self.hist.iter().enumerate().map(|(g, &n)| g as f64 * n as f64).sum();
+        put("radar.grey_mean", grey_sum / n_disc as f64);
+        put("radar.grey_p50", quantile_hist(&self.hist, 0.5));
+        put("radar.grey_p90", quantile_hist(&self.hist, 0.9));
+        put("radar.grey_p99", quantile_hist(&self.hist, 0.99));
+        let bg_mean = self.bg_sum / self.bg_n;
+        put("radar.speckle_std", (self.bg_sq / self.bg_n - bg_mean * bg_mean).max(0.0).sqrt());
+        let m1 = self.bg_pow / self.bg_n;
+        let m2 = self.bg_pow_sq / self.bg_n;
+        let excess = m2 / (m1 * m1) - 2.0;
+        // nu from the second normalised moment; a ratio at or below 2 (Rayleigh or narrower)
+        // has no finite K shape and is reported as absent.
+        if excess > 0.0 {
+            put("radar.speckle_k_shape", 2.0 / excess);
+        }
+        put("radar.bright_fraction", self.bright / n_disc as f64);
+        if self.bright > 0.0 {
+            put("radar.linear_fraction", self.bright_linear / self.bright);
+        }
+        let band_names = ["radar.range_0_5m", "radar.range_5_20m", "radar.range_20_40m", "radar.range_40_70m", "radar.range_70_100m"];
+        for (k, name) in band_names.iter().enumerate() {
+            if self.band_n[k] > 0.0 {
+                put(name, self.band_sum[k] / self.band_n[k]);
+            }
+        }
+        if self.boxes > 0 {
+            put("radar.object_peak", self.object_peak / self.boxes as f64);
+            if self.around_n > 0.0 {
+                put("radar.object_contrast", (self.inside_sum / self.inside_n) / (self.around_sum / self.around_n));
+            }
+        }
+        put("radar.objects_per_frame", self.objects / frames);
+        if self.lidar_scans > 0 {
+            let scans = self.lidar_scans as f64;
+            put("lidar.points_per_scan", self.points / scans);
+            put("lidar.rings_per_scan", self.rings / scans);
+            if !self.ranges.is_empty() {
+                self.ranges.sort_unstable_by(f32::total_cmp);
+                let q = |f: f64| self.ranges[((self.ranges.len() - 1) as f64 * f).round() as usize] as f64;
+                put("lidar.range_p50_m", q(0.5));
+                put("lidar.range_p90_m", q(0.9));
+                let e_mean = self.elev_sum / self.elev_n;
+                put("lidar.elevation_std_deg", (self.elev_sq / self.elev_n - e_mean * e_mean).max(0.0).sqrt());
+                put("lidar.intensity_mean", self.intensity_sum / self.points);
+                put("lidar.intensity_p90", quantile_hist(&self.intensity_hist, 0.9));
+            }
+        }
+        Measurement {
+            sequences,
+            radar_frames: self.radar_frames,
+            lidar_scans: self.lidar_scans,
+            boxes: self.boxes,
+            values: v,
+        }
+    }
+}
+
+/// The `q` quantile of a 256-bin histogram (the smallest value whose cumulative share reaches q).
+fn quantile_hist(hist: &[u64], q: f64) -> f64 {
+    let total: u64 = hist.iter().sum();
+    if total == 0 {
+        return f64::NAN;
+    }
+    let target = (q * total as f64).ceil().max(1.0) as u64;
+    let mut cum = 0;
+    for (g, &n) in hist.iter().enumerate() {
+        cum += n;
+        if cum >= target {
+            return g as f64;
+        }
+    }
+    255.0
+}
+
+/// The 8-connected components of `mask`: (bright pixels, bright pixels in long linear
+/// components). A component is linear when its principal-axis length (4 sigma) is at least
+/// `linear_min_length_m` and at least `linear_min_aspect` times its width (4 sigma across,
+/// at least one pixel).
+fn linear_components(mask: &[bool], w: usize, h: usize, config: &RealismConfig) -> (usize, usize) {
+    let mut seen = vec![false; mask.len()];
+    let mut stack = Vec::new();
+    let mut members: Vec<(f64, f64)> = Vec::new();
+    let (mut total, mut linear) = (0usize, 0usize);
+    let min_len_px = config.linear_min_length_m / PX_M;
+    for start in 0..mask.len() {
+        if !mask[start] || seen[start] {
+            continue;
+        }
+        seen[start] = true;
+        stack.push(start);
+        members.clear();
+        while let Some(k) = stack.pop() {
+            let (row, col) = (k / w, k % w);
+            members.push((col as f64, row as f64));
+            for dr in -1i64..=1 {
+                for dc in -1i64..=1 {
+                    let (r, c) = (row as i64 + dr, col as i64 + dc);
+                    if r < 0 || c < 0 || r >= h as i64 || c >= w as i64 {
+                        continue;
+                    }
+                    let n = r as usize * w + c as usize;
+                    if mask[n] && !seen[n] {
+                        seen[n] = true;
+                        stack.push(n);
+                    }
+                }
+            }
+        }
+        total += members.len();
+        let n = members.len() as f64;
+        let (mx, my) = members.iter().fold((0.0, 0.0), |a, p| (a.0 + p.0 / n, a.1 + p.1 / n));
+        let (mut sxx, mut syy, mut sxy) = (0.0, 0.0, 0.0);
+        for &(x, y) in &members {
+            sxx += (x - mx) * (x - mx) / n;
+            syy += (y - my) * (y - my) / n;
+            sxy += (x - mx) * (y - my) / n;
+        }
+        // Eigenvalues of the 2x2 covariance; a pixel has variance 1/12 along any axis.
+        let tr = sxx + syy;
+        let det = sxx * syy - sxy * sxy;
+        let disc = (tr * tr / 4.0 - det).max(0.0).sqrt();
+        let (l1, l2) = (tr / 2.0 + disc + 1.0 / 12.0, (tr / 2.0 - disc).max(0.0) + 1.0 / 12.0);
+        let (length, width) = (4.0 * l1.sqrt(), (4.0 * l2.sqrt()).max(1.0));
+        if length >= min_len_px && length >= config.linear_min_aspect * width {
+            linear += members.len();
+        }
+    }
+    (total, linear)
+}
+
+/// The report as an aligned text table: statistic, real, synthetic, ratio, and a mark on rows
+/// outside the tolerance.
+pub fn format_table(report: &RealismReport) -> String {
+    let cell = |v: Option<f64>| match v {
+        Some(x) if x.abs() >= 1000.0 => format!("{x:.0}"),
+        Some(x) if x.abs() >= 10.0 => format!("{x:.1}"),
+        Some(x) => format!("{x:.3}"),
+        None => "-".to_string(),
+    };
+    let mut out = format!("{:<26} {:>10} {:>10} {:>7}\n", "statistic", "real", "synth", "ratio");
+    for row in &report.rows {
+        let mark = match row.within {
+            Some(true) => "",
+            Some(false) => "  outside x1.5",
+            None => "  n/a",
+        };
+        out.push_str(&format!(
+            "{:<26} {:>10} {:>10} {:>7}{mark}\n",
+            row.name,
+            cell(row.real),
+            cell(row.synth),
+            row.ratio.map_or("-".to_string(), |q| format!("{q:.2}"))
+        ));
+    }
+    let within = report.rows.iter().filter(|r| r.within == Some(true)).count();
+    out.push_str(&format!(
+        "{within} of {} statistics within x{}; real: {} sequences, {} radar frames, {} Lidar scans, {} boxes; synth: {} \
+         sequences, {} radar frames, {} Lidar scans, {} boxes\n",
+        report.rows.len(),
+        report.tolerance,
+        report.real.sequences.len(),
+        report.real.radar_frames,
+        report.real.lidar_scans,
+        report.real.boxes,
+        report.synth.sequences.len(),
+        report.synth.radar_frames,
+        report.synth.lidar_scans,
+        report.synth.boxes,
+    ));
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const W: usize = 1152;
+
+    fn check_linear(pixels: &[(usize, usize)], expected_linear: usize) {
+        let mut mask = vec![false; W * W];
+        for &(c, r) in pixels {
+            mask[r * W + c] = true;
+        }
+        let (total, linear) = linear_components(&mask, W, W, &RealismConfig::default());
+        assert_eq!((total, linear), (pixels.len(), expected_linear), "pixels {}", pixels.len());
+    }
+
+    #[test]
+    fn a_wall_line_is_linear_and_a_car_blob_is_not() {
+        // 80 px = 13.9 m long, 2 px wide: a facade line.
+        let line: Vec<_> = (0..80).flat_map(|c| [(100 + c, 200), (100 + c, 201)]).collect();
+        check_linear(&line, line.len());
+        // A diagonal line is as linear (PCA, not bounding box).
+        let diag: Vec<_> = (0..80).map(|k| (300 + k, 300 + k)).collect();
+        check_linear(&diag, diag.len());
+        // A 15 x 30 px car blob (2.6 x 5.2 m): too short and too wide.
+        let blob: Vec<_> = (0..15).flat_map(|c| (0..30).map(move |r| (500 + c, 500 + r))).collect();
+        check_linear(&blob, 0);
+        // A 30 px line (5.2 m): long and thin but shorter than 8 m.
+        let short: Vec<_> = (0..30).map(|c| (700 + c, 700)).collect();
+        check_linear(&short, 0);
+        // Both at once: only the line counts.
+        let both: Vec<_> = line.iter().chain(&blob).copied().collect();
+        check_linear(&both, line.len());
+    }
+
+    #[test]
+    fn histogram_quantiles() {
+        let mut hist = vec![0u64; 256];
+        hist[10] = 50;
+        hist[20] = 40;
+        hist[200] = 10;
+        assert_eq!(quantile_hist(&hist, 0.5), 10.0);
+        assert_eq!(quantile_hist(&hist, 0.9), 20.0);
+        assert_eq!(quantile_hist(&hist, 0.95), 200.0);
+    }
+
+    #[test]
+    fn spaced_covers_the_ends() {
+        assert_eq!(spaced(3, 12), vec![0, 1, 2]);
+        assert_eq!(spaced(40, 3), vec![0, 20, 39]);
+        assert_eq!(spaced(40, 12).len(), 12);
+    }
+
+    #[test]
+    fn radar_statistics_of_a_built_image() {
+        // Background 20 everywhere, a 100 x 2 px bright line (grey 150) at 30 m, and one
+        // annotated 10 x 20 px box of grey 120 at 60 m with its surround at the background.
+        let mut img = vec![20u8; W * W];
+        for c in 600..700 {
+            img[(576 - 173) * W + c] = 150;
+            img[(576 - 172) * W + c] = 150;
+        }
+        for r in 200..220 {
+            for c in 300..310 {
+                img[r * W + c] = 120;
+            }
+        }
+        let bbox = radiate_io::RadarBox { cx: 305.0, cy: 210.0, w: 10.0, h: 20.0, angle: 0.0 };
+        let objects = [Object { track_id: 1, class: radiate_io::Class::Car, bbox }];
+        let mut acc = Accumulator::new();
+        acc.radar(&img, W, W, &objects, &RealismConfig::default());
+        let m = acc.finish(vec![]);
+        let v = |k: &str| m.values[k];
+        assert_eq!(v("radar.grey_p50"), 20.0);
+        assert_eq!(v("radar.speckle_std"), 0.0);
+        assert_eq!(v("radar.objects_per_frame"), 1.0);
+        assert_eq!(v("radar.object_peak"), 120.0);
+        assert!((v("radar.object_contrast") - 6.0).abs() < 1e-9, "{}", v("radar.object_contrast"));
+        // Bright: the line (200 px) and the box (200 px); only the line is linear.
+        let disc = m.values["radar.bright_fraction"];
+        assert!(disc > 0.0);
+        assert!((v("radar.linear_fraction") - 0.5).abs() < 1e-9);
+        assert!(!m.values.contains_key("lidar.points_per_scan"), "no scan, no Lidar statistic");
+    }
+
+    #[test]
+    fn lidar_statistics_of_built_points() {
+        let p = |x: f32, y: f32, z: f32, i: f32, ring: u8| LidarPoint { x, y, z, intensity: i, ring };
+        let mut acc = Accumulator { radar_frames: 1, ..Accumulator::new() };
+        acc.lidar(&[p(3.0, 4.0, 0.0, 10.0, 0), p(0.0, 10.0, 0.0, 30.0, 5), p(0.0, 20.0, 0.0, 20.0, 5)]);
+        let m = acc.finish(vec![]);
+        assert_eq!(m.values["lidar.points_per_scan"], 3.0);
+        assert_eq!(m.values["lidar.rings_per_scan"], 2.0);
+        assert_eq!(m.values["lidar.range_p50_m"], 10.0);
+        assert_eq!(m.values["lidar.intensity_mean"], 20.0);
+        assert_eq!(m.values["lidar.elevation_std_deg"], 0.0);
+    }
+
+    #[test]
+    fn compare_takes_ratios_and_flags_gaps() {
+        let m = |x: f64| Measurement {
+            sequences: vec![],
+            radar_frames: 1,
+            lidar_scans: 0,
+            boxes: 0,
+            values: [("radar.grey_mean".to_string(), x)].into_iter().collect(),
+        };
+        let report = compare(m(20.0), m(40.0), &RealismConfig::default());
+        let row = &report.rows[0];
+        assert_eq!((row.ratio, row.within), (Some(2.0), Some(false)));
+        assert_eq!(report.rows[1].ratio, None, "absent on both sides");
+        let same = compare(m(20.0), m(25.0), &RealismConfig::default());
+        assert_eq!(same.rows[0].within, Some(true));
+    }
+}

@@ -1,0 +1,68 @@
+//! The realism report on real data (the vendored RADIATE fixture) and on a tiny generated set:
+//! what it counts is what the files hold, every statistic is measurable on both, and a sample
+//! compared with itself matches exactly.
+
+use std::path::{Path, PathBuf};
+
+use radiate_synth::realism::{self, RealismConfig, STATISTICS};
+use radiate_synth::{LidarFiles, SynthConfig};
+
+fn fixture() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../radiate-io/tests/fixtures/tiny_foggy")
+}
+
+#[test]
+fn measures_the_real_fixture() {
+    let m = realism::measure(&[fixture()], &RealismConfig::default()).unwrap();
+    // The fixture keeps radar frames 1, 7, 11 and the three CSVs the sync picks for them
+    // (tests/fixtures/tiny_foggy/README.md).
+    assert_eq!((m.radar_frames, m.lidar_scans), (3, 3));
+    // annotations.json: frames 1 and 7 hold a bus and a car, frame 11 a bus and two cars.
+    assert!((m.values["radar.objects_per_frame"] - 7.0 / 3.0).abs() < 1e-9);
+    assert_eq!(m.boxes, 7);
+    // `wc -l` of velo_lidar/000018.csv, 000030.csv, 000040.csv: 20265, 21882, 20392.
+    assert!((m.values["lidar.points_per_scan"] - (20265.0 + 21882.0 + 20392.0) / 3.0).abs() < 1e-6);
+    let rings = m.values["lidar.rings_per_scan"];
+    assert!(rings > 20.0 && rings <= 32.0, "rings {rings}");
+    // The median grey of these frames is 20-23 (docs/SYNTHETIC.md histogram table).
+    let p50 = m.values["radar.grey_p50"];
+    assert!((19.0..=24.0).contains(&p50), "median grey {p50}");
+    // Cars and buses are brighter than their surround; the facades make linear structure.
+    assert!(m.values["radar.object_contrast"] > 1.2, "{:?}", m.values);
+    assert!(m.values["radar.linear_fraction"] > 0.0);
+    for def in STATISTICS {
+        assert!(m.values.contains_key(def.name), "{} not measured on the real fixture", def.name);
+    }
+    let report = realism::compare(m.clone(), m, &RealismConfig::default());
+    assert!(report.rows.iter().all(|r| r.ratio == Some(1.0) && r.within == Some(true)));
+}
+
+#[test]
+fn compares_a_generated_set_with_the_fixture() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = SynthConfig { sequences: 1, frames: 2, lidar_files: LidarFiles::Synced, ..SynthConfig::default() };
+    let summary = radiate_synth::generate(dir.path(), &cfg).unwrap();
+    let config = RealismConfig { frames_per_sequence: 2, ..RealismConfig::default() };
+    let synth = realism::measure(&[dir.path().to_path_buf()], &config).unwrap();
+    assert_eq!((synth.radar_frames, synth.lidar_scans), (2, 2));
+    let boxes: usize = summary.sequences[0].objects.iter().map(Vec::len).sum();
+    assert!((synth.values["radar.objects_per_frame"] - boxes as f64 / 2.0).abs() < 1e-9);
+    let real = realism::measure(&[fixture()], &config).unwrap();
+    let report = realism::compare(real, synth, &config);
+    assert_eq!(report.rows.len(), STATISTICS.len());
+    for row in &report.rows {
+        let (r, s, q) = (row.real.unwrap(), row.synth.unwrap(), row.ratio.unwrap());
+        assert!((q - s / r).abs() < 1e-12, "{}: ratio {q} != {s} / {r}", row.name);
+    }
+    let table = realism::format_table(&report);
+    assert!(table.contains("radar.linear_fraction") && table.contains("lidar.points_per_scan"), "{table}");
+}
+
+#[test]
+fn a_folder_without_sequences_is_a_clear_error() {
+    let dir = tempfile::tempdir().unwrap();
+    let err = realism::measure(&[dir.path().to_path_buf()], &RealismConfig::default()).unwrap_err();
+    assert!(err.to_string().contains("no RADIATE sequence"), "{err}");
+    let bad = RealismConfig { frames_per_sequence: 0, ..RealismConfig::default() };
+    assert!(realism::measure(&[fixture()], &bad).unwrap_err().to_string().contains("frames_per_sequence"));
+}
