@@ -354,6 +354,7 @@ fn checkpoint_state_json() {
             prepare_config: serde_json::to_value(&prep).unwrap(),
         },
         average_count: None,
+        init_from: None,
     };
     let seed = serde_json::to_vec_pretty(&state).unwrap();
     fuzz("state.json", &seed, |doc| {

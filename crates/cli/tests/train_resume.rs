@@ -1,6 +1,7 @@
 //! `radfuse train` end to end on a small synthetic dataset: a run of 2N iterations and a run of
 //! N iterations resumed for N more end with byte-identical weights; eval and detect read the
-//! checkpoints; training on a clean set plus its foggy copy draws from both.
+//! checkpoints; `--init` starts a new run from a checkpoint's weights; training on a clean set
+//! plus its foggy copy draws from both.
 
 use std::path::Path;
 use std::process::Command;
@@ -136,6 +137,46 @@ fn resume_is_exact_and_checkpoints_serve_eval_and_detect() {
     assert_eq!(signal["boxes"].as_u64().unwrap(), gt);
     let seen = signal["lidar_seen_share"].as_f64().unwrap();
     assert!((0.0..=1.0).contains(&seen) && signal["radar_contrast"].as_f64().unwrap() > 0.0, "{signal}");
+
+    // --init: a new run starts from the full run's weights (its weight average), every variable
+    // exactly as stored, and records where they came from.
+    let average_file = Path::new(&full_run).join("checkpoints/iter_0000004/average.safetensors");
+    let stored = candle_core::safetensors::load(&average_file, &candle_core::Device::Cpu).unwrap();
+    let config = trainer::TrainConfig::from_name_or_path(&cfg).unwrap();
+    let job = trainer::TrainJob {
+        data: vec![root.join("prep")],
+        start: trainer::Start::New { config: Box::new(config), force: false, init: Some(full_run.clone().into()) },
+        out: root.join("warm-lib"),
+        device: candle_core::Device::Cpu,
+    };
+    let warm = trainer::Trainer::new(job).unwrap();
+    let vars = warm.detector().varmap.data().lock().unwrap();
+    assert_eq!(vars.len(), stored.len());
+    for (name, var) in vars.iter() {
+        let a: Vec<f32> = var.as_tensor().flatten_all().unwrap().to_vec1().unwrap();
+        let b: Vec<f32> = stored[name].flatten_all().unwrap().to_vec1().unwrap();
+        assert!(a == b, "{name} is not the stored weight");
+    }
+    drop(vars);
+    let warm_run = p("warm");
+    let mut init: Vec<&str> = vec!["train"];
+    init.extend_from_slice(&common);
+    init.extend_from_slice(&["--out", &warm_run, "--iterations", "2", "--init", &full_run]);
+    radfuse(&init);
+    let state: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(Path::new(&warm_run).join("checkpoints/iter_0000002/state.json")).unwrap())
+            .unwrap();
+    assert_eq!(state["iteration"], 2, "a new run counts from 0");
+    assert!(state["init_from"].as_str().unwrap().ends_with("average.safetensors"), "{state}");
+    // Weights of another network are refused, naming --init (exit 2: bad input).
+    let mut wrong: Vec<&str> = vec!["train"];
+    wrong.extend_from_slice(&common);
+    let wrong_run = p("wrong");
+    wrong.extend_from_slice(&["--out", &wrong_run, "--init", &full_run, "--set", "head.roi.fc_dim=24"]);
+    let refused = Command::new(env!("CARGO_BIN_EXE_radfuse")).args(&wrong).output().unwrap();
+    let err = String::from_utf8_lossy(&refused.stderr);
+    assert_eq!(refused.status.code(), Some(2), "{err}");
+    assert!(err.contains("--init") && err.contains("average.safetensors"), "{err}");
 }
 
 #[test]

@@ -38,6 +38,13 @@ pub const BEST_DIR: &str = "best";
 /// `model.safetensors` when it is there.
 pub const AVERAGE_FILE: &str = "average.safetensors";
 
+/// The weights file of a checkpoint folder that inference and warm starts use: the weight
+/// average when the run kept one, otherwise the last weights.
+pub fn weights_file(dir: &Path) -> PathBuf {
+    let average = dir.join(AVERAGE_FILE);
+    if average.is_file() { average } else { dir.join(MODEL_FILE) }
+}
+
 /// Everything besides tensors needed to continue a run exactly.
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
 pub struct TrainState {
@@ -58,6 +65,10 @@ pub struct TrainState {
     /// Snapshots in `average.safetensors` (`run.average_from`), if it exists.
     #[serde(default)]
     pub average_count: Option<u64>,
+    /// The weights file this run started from (`radfuse train --init`), if it did not start
+    /// from the seeded initialisation.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub init_from: Option<PathBuf>,
 }
 
 /// The prepared dataset's grid, classes and preparation config, kept with every checkpoint so

@@ -11,7 +11,6 @@ use rand_chacha::ChaCha8Rng;
 use rpn_obb::{Detection, HeadConfig, HeadLosses, ImageTargets, OrientedHead};
 use serde::{Deserialize, Serialize};
 
-use crate::checkpoint::{AVERAGE_FILE, MODEL_FILE};
 use crate::error::{DetectorError, Result};
 use crate::init::SeededInit;
 
@@ -62,8 +61,7 @@ impl Detector {
     /// `model.safetensors`.
     pub fn load(cfg: &ModelConfig, checkpoint_dir: &Path, device: &Device) -> Result<Self> {
         let mut det = Self::new(cfg, 0, device)?;
-        let average = checkpoint_dir.join(AVERAGE_FILE);
-        let path = if average.is_file() { average } else { checkpoint_dir.join(MODEL_FILE) };
+        let path = crate::checkpoint::weights_file(checkpoint_dir);
         det.varmap.load(&path).map_err(|e| DetectorError::Weights { path: path.clone(), reason: e.to_string() })?;
         Ok(det)
     }

@@ -29,6 +29,7 @@ fn the_detect_sequence_example_runs_a_checkpoint_on_real_frames() {
             prepare_config: serde_json::to_value(&prep).unwrap(),
         },
         average_count: None,
+        init_from: None,
     };
     let state_path = dir.path().join(detector::checkpoint::STATE_FILE);
     std::fs::write(state_path, serde_json::to_vec(&state).unwrap()).unwrap();

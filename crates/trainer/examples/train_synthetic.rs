@@ -47,7 +47,7 @@ pub fn run(out: &Path, plan: &Plan) -> Result<TrainSummary, Box<dyn std::error::
     }
     let job = TrainJob {
         data: vec![prepared],
-        start: Start::New { config: Box::new(config), force: false },
+        start: Start::New { config: Box::new(config), force: false, init: None },
         out: out.join("run"),
         device: candle_core::Device::Cpu,
     };

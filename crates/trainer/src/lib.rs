@@ -12,7 +12,7 @@
 //! config.run.iterations = 100;
 //! let job = TrainJob {
 //!     data: vec!["data/prep".into()],
-//!     start: Start::New { config: Box::new(config), force: false },
+//!     start: Start::New { config: Box::new(config), force: false, init: None },
 //!     out: "runs/tiny".into(),
 //!     device: candle_core::Device::Cpu,
 //! };

@@ -51,6 +51,12 @@ pub enum Start {
         config: Box<TrainConfig>,
         /// Replace a run already in the folder.
         force: bool,
+        /// Start from these weights instead of the seeded initialisation: a run folder, a
+        /// checkpoint folder or a weights file (as `--checkpoint` takes; a run's best checkpoint,
+        /// and its weight average when it kept one). Weights only: the optimiser, the schedule,
+        /// the weight average and the iteration count start afresh. The model must have the same
+        /// variables and shapes (backbone, head, class count).
+        init: Option<PathBuf>,
     },
     /// Continue the run in the folder from its last checkpoint, exactly, with its saved config;
     /// `iterations` changes the run's length (default: the saved config's).
@@ -200,7 +206,11 @@ impl Trainer {
         };
         let (cfg, mut state, resume_from) = match &job.start {
             Start::Resume { iterations } => resume(&job.out, *iterations)?,
-            Start::New { config, force } => fresh(&job.out, config, *force, &provenance)?,
+            Start::New { config, force, init } => {
+                let (cfg, mut state, from) = fresh(&job.out, config, *force, &provenance)?;
+                state.init_from = init.as_deref().map(init_weights).transpose()?;
+                (cfg, state, from)
+            }
         };
         state.config_toml = cfg.to_toml_string();
         checkpoint::write_atomic(&job.out.join("config.toml"), state.config_toml.as_bytes())?;
@@ -239,6 +249,18 @@ impl Trainer {
         }
 
         let det = Detector::new(&cfg.model(), state.seed, &job.device)?;
+        if let (Some(file), None) = (&state.init_from, &resume_from) {
+            // Warm start: every variable of the new model from the file (a missing name or
+            // another shape is an error), before the optimiser sees them.
+            let mut varmap = det.varmap.clone();
+            varmap.load(file).map_err(|e| TrainError::Checkpoint {
+                path: file.clone(),
+                reason: format!(
+                    "--init: these weights do not fit the configured model ({e}); the backbone, head and class count \
+                     must match the run that wrote them"
+                ),
+            })?;
+        }
         let mut opt = Optimizer::new(det.trainable(), cfg.solver.clone(), cfg.run.iterations);
         if let Some(dir) = &resume_from {
             let mut varmap = det.varmap.clone();
@@ -550,8 +572,22 @@ fn fresh(
         config_toml: cfg.to_toml_string(),
         data: provenance.clone(),
         average_count: None,
+        init_from: None,
     };
     Ok((cfg, state, None))
+}
+
+/// The weights file `--init PATH` names (see [`Start::New`]).
+fn init_weights(path: &Path) -> Result<PathBuf> {
+    let dir = detector::checkpoint::resolve(path)?;
+    let file = detector::checkpoint::weights_file(&dir);
+    if !file.is_file() {
+        return Err(TrainError::Checkpoint {
+            path: file,
+            reason: "--init: no weights file in this checkpoint folder".into(),
+        });
+    }
+    Ok(file)
 }
 
 fn data_error(path: &Path, reason: &str) -> TrainError {

@@ -49,6 +49,13 @@ pub struct Args {
     /// are refused).
     #[arg(long, conflicts_with_all = ["config", "fusion", "seed", "train_split", "force", "set"])]
     pub resume: bool,
+    /// Start a new run from a trained model's weights instead of the seeded initialisation
+    /// (weights only: optimiser, schedule and iteration count start afresh), e.g. pretrain on
+    /// synthetic data, then fine-tune on RADIATE (docs/TRAINING.md). A run folder (its best
+    /// checkpoint, else its last; the weight average when it kept one), a checkpoint folder or a
+    /// model.safetensors file. The config must build the same network.
+    #[arg(long, value_name = "CHECKPOINT", conflicts_with = "resume")]
+    pub init: Option<PathBuf>,
     /// Replace the run already in --out (its checkpoints, logs and charts are deleted).
     #[arg(long)]
     pub force: bool,
@@ -92,7 +99,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             println!("{}", serde_json::to_string_pretty(&config)?);
             return Ok(());
         }
-        Start::New { config: Box::new(config), force: args.force }
+        Start::New { config: Box::new(config), force: args.force, init: args.init }
     };
     let Some(out) = args.out else { return usage!("radfuse train needs --out") };
     let device = detector::parse_device(&args.device)?;
