@@ -107,6 +107,88 @@ pub struct SynthConfig {
     /// 0.05 and trains up to 0.08 (MVDNet's fog settings, docs/LIDAR_BEV.md).
     #[serde(default = "default_fog_beta")]
     pub fog_beta: [f64; 2],
+    /// Domain randomisation: ranges of what the real world varies and the generator cannot
+    /// know, drawn once per sequence.
+    #[serde(default)]
+    pub randomise: Randomise,
+}
+
+/// Domain randomisation ranges (`[lo, hi]`, drawn uniformly once per sequence from its own
+/// seeded stream; `lo == hi` fixes the value, so `[1, 1]` and `[0, 0]` turn an entry off).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Randomise {
+    /// Receiver gain offset (dB) on returns and noise alike. +-1 dB = +-3 grey levels, about the
+    /// frame-to-frame spread of the real sample's mean grey (23.3-27.1, docs/SYNTHETIC.md).
+    #[serde(default = "default_gain_db")]
+    pub gain_db: [f64; 2],
+    /// Noise floor factor (+-1 dB): receiver noise differs between units and temperatures.
+    #[serde(default = "default_noise_floor")]
+    pub noise_floor: [f64; 2],
+    /// Factor on the density of static clutter (background objects, fences, street furniture,
+    /// trees, vegetation): streets differ; the scenario tables give the mean.
+    #[serde(default = "default_density")]
+    pub clutter_density: [f64; 2],
+    /// Factor on traffic density (lane gaps / factor, kerbside parking occupancy x factor).
+    #[serde(default = "default_density")]
+    pub traffic_density: [f64; 2],
+    /// Radar reflectivity factor, drawn per material (+-2 dB): the radar cross-section of a
+    /// class of object varies by several dB with its make, shape and surface.
+    #[serde(default = "default_density")]
+    pub reflectivity: [f64; 2],
+}
+
+fn default_gain_db() -> [f64; 2] {
+    [-1.0, 1.0]
+}
+fn default_noise_floor() -> [f64; 2] {
+    [0.8, 1.25]
+}
+fn default_density() -> [f64; 2] {
+    [0.63, 1.6]
+}
+
+impl Default for Randomise {
+    fn default() -> Self {
+        Randomise {
+            gain_db: default_gain_db(),
+            noise_floor: default_noise_floor(),
+            clutter_density: default_density(),
+            traffic_density: default_density(),
+            reflectivity: default_density(),
+        }
+    }
+}
+
+impl Randomise {
+    fn validate(&self) -> Result<(), SynthError> {
+        let ranges = [
+            ("gain_db", self.gain_db, -20.0, 20.0),
+            ("noise_floor", self.noise_floor, 0.01, 100.0),
+            ("clutter_density", self.clutter_density, 0.0, 10.0),
+            ("traffic_density", self.traffic_density, 0.01, 10.0),
+            ("reflectivity", self.reflectivity, 0.0, 100.0),
+        ];
+        for (name, [lo, hi], min, max) in ranges {
+            if !(lo >= min && hi >= lo && hi <= max) {
+                return Err(SynthError::Config(format!(
+                    "randomise.{name} must be [lo, hi] with {min} <= lo <= hi <= {max}, got [{lo}, {hi}]"
+                )));
+            }
+        }
+        Ok(())
+    }
+
+    /// The values of one sequence.
+    fn draw(&self, rng: &mut ChaCha8Rng) -> scene::Domain {
+        let mut u = |[lo, hi]: [f64; 2]| if hi > lo { rng.random_range(lo..hi) } else { lo };
+        let gain_db = u(self.gain_db);
+        let noise_floor = u(self.noise_floor);
+        let clutter = u(self.clutter_density);
+        let traffic = u(self.traffic_density);
+        let reflectivity = Material::ALL.map(|_| u(self.reflectivity));
+        scene::Domain { gain_db, noise_floor, clutter, traffic, reflectivity }
+    }
 }
 
 fn default_sequences() -> usize {
@@ -143,6 +225,7 @@ impl Default for SynthConfig {
             lidar_max_range_m: default_lidar_range(),
             lidar_height_m: default_lidar_height(),
             fog_beta: default_fog_beta(),
+            randomise: Randomise::default(),
         }
     }
 }
@@ -169,7 +252,7 @@ impl SynthConfig {
         if !(lo > 0.0 && hi >= lo && hi <= 1.0) {
             return bad(format!("fog_beta must be 0 < lo <= hi <= 1, got [{lo}, {hi}]"));
         }
-        Ok(())
+        self.randomise.validate()
     }
 }
 
@@ -259,6 +342,8 @@ enum Stream {
     Timing = 2,
     Radar = 3,
     Lidar = 4,
+    /// Domain randomisation (its own stream, so the other streams draw as before).
+    Domain = 5,
 }
 
 /// The ChaCha8 stream for (seed, sequence, purpose, index).
@@ -361,7 +446,8 @@ fn generate_sequence(
     let times = timeline(config, &mut stream(seed, seq, Stream::Timing, 0));
     let duration = times.radar[times.radar.len() - 1] + 0.3;
     let mut scene_rng = stream(seed, seq, Stream::Scene, 0);
-    let world = scene::build(plan.scenario, plan.road, duration, &mut scene_rng);
+    let domain = config.randomise.draw(&mut stream(seed, seq, Stream::Domain, 0));
+    let world = scene::build(plan.scenario, plan.road, duration, domain, &mut scene_rng);
     let fog_beta = if plan.weather == Weather::Fog {
         scene_rng.random_range(config.fog_beta[0]..=config.fog_beta[1])
     } else {

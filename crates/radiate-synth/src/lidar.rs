@@ -11,6 +11,12 @@ use super::radar::world_dir;
 use super::scene::{self, Ground, Hit, Material, Solid, World};
 use super::weather::{FogOutcome, WeatherEffects, fog_point};
 
+/// Scale from the material intensities to the reported 0-255 values: 0.6 brings the synthetic
+/// fog sequence's mean intensity (5.9 before) to the real fog_6_0 sample's 3.5
+/// (`lidar.intensity_mean` of `radfuse synth-report`, docs/SYNTHETIC.md); the relative
+/// reflectivities of the materials are unchanged.
+const INTENSITY_GAIN: f64 = 0.6;
+
 /// Beams (HDL-32E user manual: 32 lasers).
 pub const BEAMS: usize = 32;
 /// Lowest beam elevation (degrees; HDL-32E: -30.67 to +10.67 in 1.33 degree steps).
@@ -83,9 +89,10 @@ pub(crate) fn scan(
         scene::cast(o, dir, setup.max_range, &solids, &mut hits);
         let (sa, ca) = az.sin_cos();
         for (ring, &tan_e) in tans.iter().enumerate() {
-            let Some((mut d, mut intensity)) = first_return(world, o, dir, tan_e, &hits, setup, weather, rng) else {
+            let Some((mut d, intensity)) = first_return(world, o, dir, tan_e, &hits, setup, weather, rng) else {
                 continue;
             };
+            let mut intensity = intensity * INTENSITY_GAIN;
             // Precipitation: a drop or flake in front of the target answers first.
             if particle_p > 0.0 && rng.random_bool(particle_p.min(1.0)) {
                 let dp = rng.random_range(0.8..weather.lidar_particle_range_m.max(1.0));
@@ -174,7 +181,9 @@ fn first_return(
     // The ground, if the beam points down and reaches it before any solid.
     if tan_e < 0.0 {
         let dg = h / -tan_e;
-        if dg < max_d && best.is_none_or(|(d, _)| dg < d) {
+        let lost =
+            weather.lidar_ground_dropout > 0.0 && rng.random_bool((dg / weather.lidar_ground_dropout).min(1.0));
+        if dg < max_d && best.is_none_or(|(d, _)| dg < d) && !lost {
             let q = [o[0] + dir[0] * dg, o[1] + dir[1] * dg];
             let (kind, tex) = world.ground.sample(q);
             let base = match kind {

@@ -38,8 +38,8 @@ const LOW_OBJECT_M: f64 = 1.7;
 const LOOKS: u32 = 1;
 /// Grey levels per dB of displayed power and the grey level of the mean receiver noise ([fit]
 /// to the histogram of the real sample, docs/SYNTHETIC.md).
-pub(crate) const GREY_PER_DB: f64 = 3.1;
-const NOISE_GREY: f64 = 27.0;
+const GREY_PER_DB: f64 = 3.4;
+const NOISE_GREY: f64 = 23.0;
 /// Per-column receiver gain jitter (dB, standard deviation): the vertical streaks of real polar
 /// images.
 const COLUMN_JITTER_DB: f64 = 0.8;
@@ -87,7 +87,7 @@ pub(crate) fn render_polar(
 
     smear_range(&mut power);
     let power = smear_azimuth(&power);
-    to_grey(&power, weather, rng)
+    to_grey(&power, weather, &world.domain, rng)
 }
 
 /// World direction of the radar azimuth `az` (rad, clockwise from forward) for an ego heading
@@ -116,7 +116,8 @@ fn trace(world: &World, o: [f64; 2], dir: [f64; 2], hits: &[Hit], weather: &Weat
             next += 1;
             let props = h.material.props();
             let c = h.cos_in;
-            let ret = h.reflect * (props.radar_facing * c.powi(props.facing_exp) + props.radar_diffuse * c);
+            let reflect = h.reflect * world.domain.reflectivity[h.material.index()];
+            let ret = reflect * (props.radar_facing * c.powi(props.facing_exp) + props.radar_diffuse * c);
             if ret > 0.0 {
                 // A surface return spreads over the bin it starts in and the next one.
                 // Rough surfaces (facades, fences) return from a few tens of cm behind the
@@ -142,7 +143,7 @@ fn trace(world: &World, o: [f64; 2], dir: [f64; 2], hits: &[Hit], weather: &Weat
                 props.radar_extinction
             };
             if props.radar_volume > 0.0 {
-                volumes.push((h.d_out, props.radar_volume * h.reflect, extinction, transmit));
+                volumes.push((h.d_out, props.radar_volume * reflect, extinction, transmit));
             } else {
                 trans *= transmit;
             }
@@ -170,14 +171,35 @@ fn trace(world: &World, o: [f64; 2], dir: [f64; 2], hits: &[Hit], weather: &Weat
         let (kind, tex) = world.ground.sample(q);
         let sigma = match kind {
             Ground::Road => 0.03,
-            Ground::Kerb => 30.0,
+            Ground::Kerb => KERB_SIGMA,
             Ground::Pavement => 0.4,
-            Ground::Verge => 6.0 * tex,
-        };
+            Ground::Verge => VERGE_SIGMA * tex,
+        } * ground_texture(q);
         let grazing = (10.0 / r_mid.max(2.0)).min(2.0);
         profile[b] += sigma * grazing * trans;
         trans *= step_att;
     }
+}
+
+/// Kerb backscatter (noise units at R_REF, times the grazing factor): 10, down from 30, which
+/// made the 5-20 m band 1.5 times brighter than the real sample's dark road corridor
+/// (`radar.range_5_20m` of `radfuse synth-report`, docs/SYNTHETIC.md).
+const KERB_SIGMA: f64 = 10.0;
+/// Verge (grass, soil) backscatter times its value-noise texture: 12, up from 6, for the
+/// moderate clutter between the speckle and the structures (`radar.grey_p90` 46 real, 43
+/// synthetic before; `radar.bright_fraction` 0.032 against 0.022).
+const VERGE_SIGMA: f64 = 12.0;
+
+/// Texture of the ground clutter, fixed in the world per 0.5 m cell: Exp(1), unit mean. Times
+/// the per-pixel speckle of [`to_grey`], the ground's return is K-distributed with shape 1, the
+/// compound model of textured clutter (Jakeman and Pusey, IEEE Trans. Antennas Propag. 1976;
+/// Ward, Electronics Letters 1981); the real sample's background measures nu ~0.8
+/// (`radar.speckle_k_shape`), pure speckle would have none.
+fn ground_texture(q: [f64; 2]) -> f64 {
+    let (i, j) = ((q[0] * 2.0).floor() as i64 as u64, (q[1] * 2.0).floor() as i64 as u64);
+    let h = crate::splitmix(i ^ j.rotate_left(32) ^ 0x6772_6f75_6e64);
+    let u = ((h >> 11) as f64 + 0.5) / (1u64 << 53) as f64;
+    -u.ln()
 }
 
 /// Range point-spread function (weights over -2..=2 bins, ~0.5 m FWHM).
@@ -234,7 +256,7 @@ fn smear_azimuth(power: &[f64]) -> Vec<f64> {
 }
 
 /// Speckle, receiver noise, precipitation clutter, column gain and the dB -> grey mapping.
-fn to_grey(power: &[f64], weather: &WeatherEffects, rng: &mut ChaCha8Rng) -> Vec<u8> {
+fn to_grey(power: &[f64], weather: &WeatherEffects, domain: &scene::Domain, rng: &mut ChaCha8Rng) -> Vec<u8> {
     let gamma = |rng: &mut ChaCha8Rng| {
         let mut s = 0.0;
         for _ in 0..LOOKS {
@@ -248,14 +270,15 @@ fn to_grey(power: &[f64], weather: &WeatherEffects, rng: &mut ChaCha8Rng) -> Vec
             // Box-Muller on two uniforms (one normal per column is enough).
             let (u1, u2): (f64, f64) = (rng.random(), rng.random());
             let n = (-2.0 * (1.0 - u1).ln()).sqrt() * (TAU * u2).cos();
-            10f64.powf(n * COLUMN_JITTER_DB / 10.0)
+            10f64.powf((n * COLUMN_JITTER_DB + domain.gain_db) / 10.0)
         })
         .collect();
     let mut out = vec![0u8; power.len()];
     for b in 0..RANGE_BINS {
         let r = (b as f64 + 0.5) * RANGE_RES_M;
         // Receiver noise floor: flat, a sensor-leakage ring at the first bins, dimmer past 80 m.
-        let floor = 1.0 + 40.0 * (-(b as f64) / 2.5).exp() - if r > 80.0 { 0.45 * (r - 80.0) / 20.0 } else { 0.0 };
+        let floor = domain.noise_floor
+            * (1.0 + 40.0 * (-(b as f64) / 2.5).exp() - if r > 80.0 { 0.45 * (r - 80.0) / 20.0 } else { 0.0 });
         let precip = weather.radar_volume_clutter * (-r / 35.0).exp();
         for (a, &gain) in jitter.iter().enumerate() {
             let k = b * AZIMUTHS + a;

@@ -65,6 +65,11 @@ pub struct RealismConfig {
     /// ... and its length is at least this many times its width (4 standard deviations across).
     #[serde(default = "default_linear_aspect")]
     pub linear_min_aspect: f64,
+    /// Grey levels per dB of the radar display, to turn grey back into power for the K shape:
+    /// 3.1, the generator's display law when it was fitted to the real sample's histogram
+    /// (docs/SYNTHETIC.md). The same for both sides, so only the comparison matters.
+    #[serde(default = "default_grey_per_db")]
+    pub grey_per_db: f64,
 }
 
 fn default_frames() -> usize {
@@ -79,6 +84,9 @@ fn default_linear_length() -> f64 {
 fn default_linear_aspect() -> f64 {
     4.0
 }
+fn default_grey_per_db() -> f64 {
+    3.1
+}
 
 impl Default for RealismConfig {
     fn default() -> Self {
@@ -87,6 +95,7 @@ impl Default for RealismConfig {
             bright_grey: default_bright(),
             linear_min_length_m: default_linear_length(),
             linear_min_aspect: default_linear_aspect(),
+            grey_per_db: default_grey_per_db(),
         }
     }
 }
@@ -102,6 +111,9 @@ impl RealismConfig {
         }
         if !(self.linear_min_aspect >= 1.0) {
             return bad(format!("linear_min_aspect must be at least 1, got {}", self.linear_min_aspect));
+        }
+        if !(self.grey_per_db > 0.0 && self.grey_per_db <= 50.0) {
+            return bad(format!("grey_per_db must be in (0, 50], got {}", self.grey_per_db));
         }
         Ok(())
     }
@@ -128,7 +140,7 @@ pub const STATISTICS: [StatisticDef; 23] = [
     StatisticDef { name: "radar.speckle_std", description: "grey standard deviation of the non-bright pixels" },
     StatisticDef {
         name: "radar.speckle_k_shape",
-        description: "K-distribution shape nu of the non-bright pixels' power (3.1 grey per dB), from E[I^2]/E[I]^2 = 2(1 + 1/nu)",
+        description: "K-distribution shape nu of the non-bright pixels' power (grey_per_db), from E[I^2]/E[I]^2 = 2(1 + 1/nu)",
     },
     StatisticDef { name: "radar.bright_fraction", description: "fraction of disc pixels at or above bright_grey" },
     StatisticDef {
@@ -348,9 +360,8 @@ impl Accumulator {
                     self.bg_n += 1.0;
                     self.bg_sum += gf;
                     self.bg_sq += gf * gf;
-                    // Back to linear power through the generator's display law (grey per dB
-                    // fitted to the real sample's histogram), the same for both sides.
-                    let p = 10f64.powf(gf / (10.0 * crate::radar::GREY_PER_DB));
+                    // Back to linear power through the display law, the same for both sides.
+                    let p = 10f64.powf(gf / (10.0 * config.grey_per_db));
                     self.bg_pow += p;
                     self.bg_pow_sq += p * p;
                 }

@@ -47,6 +47,7 @@ impl Weather {
             lidar_particles: 0,
             lidar_particle_range_m: 0.0,
             ground_intensity_scale: 1.0,
+            lidar_ground_dropout: 0.0,
         };
         match self {
             Weather::Sunny | Weather::Overcast | Weather::Night => clean,
@@ -61,6 +62,7 @@ impl Weather {
                 lidar_particles: 600,
                 lidar_particle_range_m: 8.0,
                 ground_intensity_scale: 0.6,
+                lidar_ground_dropout: 0.0,
             },
             Weather::Snow => WeatherEffects {
                 radar_volume_clutter: 2.0,
@@ -70,10 +72,19 @@ impl Weather {
                 lidar_particles: 2500,
                 lidar_particle_range_m: 15.0,
                 ground_intensity_scale: 1.4,
+                lidar_ground_dropout: 0.0,
             },
             // Fog: the Lidar is handled by the per-sequence beta of the SeeingThroughFog model;
             // fog droplets are far smaller than the 3.9 mm radar wavelength (negligible effect).
-            Weather::Fog => WeatherEffects { radar_volume_clutter: 0.1, radar_attenuation_per_m: 1e-4, ..clean },
+            // Ground dropout over 12 m: with it the synthetic fog scans hold about as many points
+            // as the real fog_6_0 scans (~21k; 52k without it) with their median range
+            // (`lidar.points_per_scan`, `lidar.range_p50_m` of `radfuse synth-report`).
+            Weather::Fog => WeatherEffects {
+                radar_volume_clutter: 0.1,
+                radar_attenuation_per_m: 1e-4,
+                lidar_ground_dropout: 12.0,
+                ..clean
+            },
         }
     }
 }
@@ -97,6 +108,10 @@ pub(crate) struct WeatherEffects {
     pub lidar_particle_range_m: f64,
     /// Factor on the Lidar intensity of the ground (wet road darker, snow brighter).
     pub ground_intensity_scale: f64,
+    /// Range (m) over which the Lidar's ground returns are lost: a ground return at horizontal
+    /// distance d is dropped with probability min(1, d / this), 0 = never (a wet, misty road
+    /// mirrors the beam away, the more so the flatter it meets the road).
+    pub lidar_ground_dropout: f64,
 }
 
 /// SeeingThroughFog constants as MVDNet uses them (MVDNet, Qian et al. CVPR 2021, its "Lidar fog

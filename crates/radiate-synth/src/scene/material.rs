@@ -36,6 +36,22 @@ pub(crate) struct Props {
 }
 
 impl Material {
+    /// Every material, in [`Material::index`] order.
+    pub(crate) const ALL: [Material; 7] = [
+        Material::Building,
+        Material::Wall,
+        Material::Barrier,
+        Material::Pole,
+        Material::Vehicle,
+        Material::Person,
+        Material::Vegetation,
+    ];
+
+    /// Position in [`Material::ALL`].
+    pub(crate) fn index(self) -> usize {
+        self as usize
+    }
+
     pub(crate) fn props(self) -> Props {
         let base = Props {
             radar_facing: 0.0,
@@ -49,7 +65,10 @@ impl Material {
         };
         match self {
             Material::Building => {
-                Props { radar_facing: 8000.0, facing_exp: 10, radar_diffuse: 1500.0, lidar_intensity: 22.0, ..base }
+                // Diffuse 2500 (was 1500): facades return along their whole length at grazing
+                // incidence (windows, drainpipes, corners), the continuous lines of real street
+                // images (`radar.linear_fraction`, docs/SYNTHETIC.md).
+                Props { radar_facing: 8000.0, facing_exp: 10, radar_diffuse: 2500.0, lidar_intensity: 22.0, ..base }
             }
             Material::Wall => Props {
                 radar_facing: 3000.0,
@@ -78,7 +97,11 @@ impl Material {
                 radar_facing: 20000.0,
                 facing_exp: 6,
                 radar_diffuse: 3000.0,
-                radar_volume: 2500.0,
+                // Volume 800 /m (was 2500): a vehicle returns mostly from the faces towards the
+                // sensor, an L or a single edge by aspect, not a filled box (the real sample's
+                // boxes are 1.4x their surround against 1.8x synthetic before,
+                // `radar.object_contrast`).
+                radar_volume: 800.0,
                 radar_extinction: 0.35,
                 radar_transmit: 0.1,
                 lidar_intensity: 18.0,

@@ -146,6 +146,30 @@ pub(crate) struct Ego {
     pub lateral: f64,
 }
 
+/// The values domain randomisation drew for one sequence (see `SynthConfig::randomise`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct Domain {
+    /// Receiver gain offset (dB) on every return and the noise floor.
+    pub gain_db: f64,
+    /// Noise floor factor.
+    pub noise_floor: f64,
+    /// Factor on the density of static clutter (background objects, fences, street furniture,
+    /// trees, vegetation patches).
+    pub clutter: f64,
+    /// Factor on traffic density (lane gaps divided by it, parking occupancy times it).
+    pub traffic: f64,
+    /// Radar reflectivity factor per material ([`Material::index`]).
+    pub reflectivity: [f64; 7],
+}
+
+impl Domain {
+    /// No randomisation: every factor 1, no gain offset.
+    #[cfg(test)]
+    pub(crate) fn neutral() -> Self {
+        Domain { gain_db: 0.0, noise_floor: 1.0, clutter: 1.0, traffic: 1.0, reflectivity: [1.0; 7] }
+    }
+}
+
 /// A whole synthetic scene.
 #[derive(Debug, Clone)]
 pub(crate) struct World {
@@ -154,6 +178,7 @@ pub(crate) struct World {
     pub solids: Vec<Solid>,
     pub tracks: Vec<Track>,
     pub ego: Ego,
+    pub domain: Domain,
 }
 
 impl World {
@@ -186,8 +211,21 @@ impl World {
 }
 
 /// Builds the world of one sequence of `duration` seconds.
-pub(crate) fn build(scenario: Scenario, road_kind: RoadKind, duration: f64, rng: &mut ChaCha8Rng) -> World {
-    let p = params(scenario);
+pub(crate) fn build(
+    scenario: Scenario,
+    road_kind: RoadKind,
+    duration: f64,
+    domain: Domain,
+    rng: &mut ChaCha8Rng,
+) -> World {
+    let mut p = params(scenario);
+    for density in
+        [&mut p.background_per_ha, &mut p.fences_per_100m, &mut p.small_per_100m, &mut p.trees_per_100m, &mut p.patches_per_100m]
+    {
+        *density *= domain.clutter;
+    }
+    p.parked_prob = (p.parked_prob * domain.traffic).min(1.0);
+    p.lane_gap = (p.lane_gap.0 / domain.traffic, p.lane_gap.1 / domain.traffic);
     let ego_speed =
         if p.ego_speed.1 > p.ego_speed.0 { rng.random_range(p.ego_speed.0..p.ego_speed.1) } else { p.ego_speed.0 };
     let travel = ego_speed * duration;
@@ -233,7 +271,7 @@ pub(crate) fn build(scenario: Scenario, road_kind: RoadKind, duration: f64, rng:
     // Ground raster around the ego's path.
     let ground = build_ground(&roads, &ego, duration, p.sidewalk, rng);
 
-    let mut world = World { roads, ground, solids: Vec::new(), tracks: Vec::new(), ego };
+    let mut world = World { roads, ground, solids: Vec::new(), tracks: Vec::new(), ego, domain };
     for road_idx in 0..world.roads.len() {
         place_static(&mut world, road_idx, &p, rng);
     }

@@ -46,7 +46,14 @@ pub(crate) struct Params {
     pub(crate) background_per_ha: f64,
     pub(crate) background_veg: f64,
     pub(crate) background_building: f64,
+    /// Gap between vehicles in a lane (m, plus 0.8 s of headway). The traffic densities (this,
+    /// `parked_prob`, `walker_gap`, `cyclist_gap`) put 3-7 annotated objects in a frame: RADIATE
+    /// averages 4.6 per radar image (Sheeny et al., ICRA 2021: about 200k objects in 44k
+    /// images) and the vendored fog_6_0 frames hold 2-3 (`radfuse synth-report`).
     pub(crate) lane_gap: (f64, f64),
+    /// Gap between pedestrians (or groups) in a walking lane, and between cyclists (m).
+    pub(crate) walker_gap: (f64, f64),
+    pub(crate) cyclist_gap: (f64, f64),
     pub(crate) lane_speed: (f64, f64),
     pub(crate) pedestrians: bool,
     pub(crate) barriers: bool,
@@ -74,12 +81,14 @@ pub(crate) fn params(scenario: Scenario) -> Params {
         patches_per_100m: 1.0,
         pole_spacing: 25.0,
         small_per_100m: 15.0,
-        fences_per_100m: 0.5,
-        parked_prob: 0.3,
+        fences_per_100m: 1.5,
+        parked_prob: 0.02,
         background_per_ha: 40.0,
         background_veg: 0.35,
         background_building: 0.5,
-        lane_gap: (18.0, 60.0),
+        lane_gap: (200.0, 700.0),
+        walker_gap: (600.0, 2000.0),
+        cyclist_gap: (1000.0, 3000.0),
         lane_speed: (7.0, 12.0),
         pedestrians: true,
         barriers: false,
@@ -108,12 +117,14 @@ pub(crate) fn params(scenario: Scenario) -> Params {
             patches_per_100m: 4.0,
             pole_spacing: 40.0,
             small_per_100m: 6.0,
-            fences_per_100m: 2.0,
+            fences_per_100m: 3.0,
             parked_prob: 0.0,
             background_per_ha: 30.0,
             background_veg: 0.7,
             background_building: 0.15,
-            lane_gap: (30.0, 90.0),
+            lane_gap: (250.0, 800.0),
+            walker_gap: (600.0, 2000.0),
+            cyclist_gap: (1000.0, 3000.0),
             lane_speed: (22.0, 31.0),
             pedestrians: false,
             barriers: true,
@@ -135,12 +146,12 @@ pub(crate) fn params(scenario: Scenario) -> Params {
             patches_per_100m: 6.0,
             pole_spacing: 30.0,
             small_per_100m: 12.0,
-            fences_per_100m: 1.5,
-            parked_prob: 0.25,
+            fences_per_100m: 3.0,
+            parked_prob: 0.015,
             background_per_ha: 50.0,
             background_veg: 0.55,
             background_building: 0.3,
-            lane_gap: (20.0, 70.0),
+            lane_gap: (250.0, 800.0),
             ..city
         },
     }
@@ -301,7 +312,7 @@ pub(crate) fn place_static(world: &mut World, road_idx: usize, p: &Params, rng: 
         for _ in 0..n_fences {
             let s = rng.random_range(s_lo..s_hi);
             let off = road.half_width + p.sidewalk + rng.random_range(4.0..60.0);
-            let half_len = rng.random_range(8.0..35.0);
+            let half_len = rng.random_range(10.0..45.0);
             let (c, h) = road.path.at(s, side * off);
             let yaw = h + if rng.random_bool(0.3) { FRAC_PI_2 } else { rng.random_range(-0.1..0.1) };
             if clear_of_roads(world, c, yaw, half_len, 0.1, p.sidewalk + 0.5) {
@@ -590,9 +601,9 @@ pub(crate) fn place_movers(world: &mut World, road_idx: usize, p: &Params, durat
     for side in [1.0f64, -1.0] {
         let base = road.half_width;
         let subs = [
-            (0.9, Class::Bicycle, (4.0, 6.5), (60.0, 200.0)),
-            (p.sidewalk * 0.6, Class::Pedestrian, (1.1, 1.6), (25.0, 90.0)),
-            (p.sidewalk * 0.85, Class::Pedestrian, (1.0, 1.5), (25.0, 90.0)),
+            (0.9, Class::Bicycle, (4.0, 6.5), p.cyclist_gap),
+            (p.sidewalk * 0.6, Class::Pedestrian, (1.1, 1.6), p.walker_gap),
+            (p.sidewalk * 0.85, Class::Pedestrian, (1.0, 1.5), p.walker_gap),
         ];
         for (k, (off, class, speed_range, gap)) in subs.into_iter().enumerate() {
             let dir = if k == 2 {

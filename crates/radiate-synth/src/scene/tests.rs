@@ -50,7 +50,7 @@ fn rect_overlap_test() {
 fn moving_tracks_never_overlap() {
     for seed in 0..4 {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
-        let w = build(Scenario::Suburban, RoadKind::Junction, 12.0, &mut rng);
+        let w = build(Scenario::Suburban, RoadKind::Junction, 12.0, Domain::neutral(), &mut rng);
         assert!(w.tracks.iter().any(|t| matches!(t.motion, Motion::Lane { road: 1, .. })));
         for step in 0..120 {
             let t = step as f64 * 0.1;
@@ -80,7 +80,7 @@ fn every_scenario_builds_with_tracks() {
         (Scenario::Suburban, RoadKind::Junction),
     ] {
         let mut rng = ChaCha8Rng::seed_from_u64(7);
-        let w = build(scenario, kind, 5.0, &mut rng);
+        let w = build(scenario, kind, 5.0, Domain::neutral(), &mut rng);
         assert!(!w.tracks.is_empty(), "{scenario:?}");
         assert!(w.solids.len() > 20, "{scenario:?}: {} solids", w.solids.len());
     }
