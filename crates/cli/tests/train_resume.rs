@@ -163,9 +163,10 @@ fn resume_is_exact_and_checkpoints_serve_eval_and_detect() {
     init.extend_from_slice(&common);
     init.extend_from_slice(&["--out", &warm_run, "--iterations", "2", "--init", &full_run]);
     radfuse(&init);
-    let state: serde_json::Value =
-        serde_json::from_slice(&std::fs::read(Path::new(&warm_run).join("checkpoints/iter_0000002/state.json")).unwrap())
-            .unwrap();
+    let state: serde_json::Value = serde_json::from_slice(
+        &std::fs::read(Path::new(&warm_run).join("checkpoints/iter_0000002/state.json")).unwrap(),
+    )
+    .unwrap();
     assert_eq!(state["iteration"], 2, "a new run counts from 0");
     assert!(state["init_from"].as_str().unwrap().ends_with("average.safetensors"), "{state}");
     // Weights of another network are refused, naming --init (exit 2: bad input).

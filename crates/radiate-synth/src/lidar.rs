@@ -181,8 +181,7 @@ fn first_return(
     // The ground, if the beam points down and reaches it before any solid.
     if tan_e < 0.0 {
         let dg = h / -tan_e;
-        let lost =
-            weather.lidar_ground_dropout > 0.0 && rng.random_bool((dg / weather.lidar_ground_dropout).min(1.0));
+        let lost = weather.lidar_ground_dropout > 0.0 && rng.random_bool((dg / weather.lidar_ground_dropout).min(1.0));
         if dg < max_d && best.is_none_or(|(d, _)| dg < d) && !lost {
             let q = [o[0] + dir[0] * dg, o[1] + dir[1] * dg];
             let (kind, tex) = world.ground.sample(q);

@@ -152,7 +152,10 @@ pub const STATISTICS: [StatisticDef; 23] = [
     StatisticDef { name: "radar.range_20_40m", description: "mean grey 20-40 m" },
     StatisticDef { name: "radar.range_40_70m", description: "mean grey 40-70 m" },
     StatisticDef { name: "radar.range_70_100m", description: "mean grey 70-100 m" },
-    StatisticDef { name: "radar.object_peak", description: "mean over boxes of the 95th percentile grey inside the box" },
+    StatisticDef {
+        name: "radar.object_peak",
+        description: "mean over boxes of the 95th percentile grey inside the box",
+    },
     StatisticDef {
         name: "radar.object_contrast",
         description: "mean grey inside boxes / mean grey in the box's surround (box doubled, minus the box)",
@@ -162,7 +165,10 @@ pub const STATISTICS: [StatisticDef; 23] = [
     StatisticDef { name: "lidar.range_p50_m", description: "median horizontal range of the points (m)" },
     StatisticDef { name: "lidar.range_p90_m", description: "90th percentile horizontal range (m)" },
     StatisticDef { name: "lidar.rings_per_scan", description: "rings with at least one point per scan" },
-    StatisticDef { name: "lidar.elevation_std_deg", description: "standard deviation of the points' elevation angle (deg)" },
+    StatisticDef {
+        name: "lidar.elevation_std_deg",
+        description: "standard deviation of the points' elevation angle (deg)",
+    },
     StatisticDef { name: "lidar.intensity_mean", description: "mean intensity (0-255)" },
     StatisticDef { name: "lidar.intensity_p90", description: "90th percentile intensity" },
 ];
@@ -452,7 +458,13 @@ impl Accumulator {
         if self.bright > 0.0 {
             put("radar.linear_fraction", self.bright_linear / self.bright);
         }
-        let band_names = ["radar.range_0_5m", "radar.range_5_20m", "radar.range_20_40m", "radar.range_40_70m", "radar.range_70_100m"];
+        let band_names = [
+            "radar.range_0_5m",
+            "radar.range_5_20m",
+            "radar.range_20_40m",
+            "radar.range_40_70m",
+            "radar.range_70_100m",
+        ];
         for (k, name) in band_names.iter().enumerate() {
             if self.band_n[k] > 0.0 {
                 put(name, self.band_sum[k] / self.band_n[k]);

@@ -219,9 +219,13 @@ pub(crate) fn build(
     rng: &mut ChaCha8Rng,
 ) -> World {
     let mut p = params(scenario);
-    for density in
-        [&mut p.background_per_ha, &mut p.fences_per_100m, &mut p.small_per_100m, &mut p.trees_per_100m, &mut p.patches_per_100m]
-    {
+    for density in [
+        &mut p.background_per_ha,
+        &mut p.fences_per_100m,
+        &mut p.small_per_100m,
+        &mut p.trees_per_100m,
+        &mut p.patches_per_100m,
+    ] {
         *density *= domain.clutter;
     }
     p.parked_prob = (p.parked_prob * domain.traffic).min(1.0);
