@@ -21,7 +21,10 @@ struct Options {
 }
 
 fn parse(args: &[String]) -> Result<Options> {
-    let mut o = Options { iterations: None, sequences: 8, frames: 30, fusion_only: false };
+    // 24 sequences (three rounds of the plan): with RADIATE-like traffic (~3 annotated objects
+    // per frame, docs/SYNTHETIC.md) 8 sequences held too few training boxes; synthesis and
+    // preparation stay under two minutes, training time does not depend on the data's size.
+    let mut o = Options { iterations: None, sequences: 24, frames: 30, fusion_only: false };
     let mut it = args.iter();
     while let Some(a) = it.next() {
         let mut value = |name: &str| -> Result<usize> {

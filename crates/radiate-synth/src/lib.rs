@@ -698,6 +698,34 @@ mod tests {
     }
 
     #[test]
+    fn randomise_draws_within_its_ranges_and_fixed_ranges_turn_it_off() {
+        let r = Randomise::default();
+        let draws: Vec<scene::Domain> = (0..16).map(|seq| r.draw(&mut stream(0, seq, Stream::Domain, 0))).collect();
+        for d in &draws {
+            assert!((-1.0..1.0).contains(&d.gain_db) && (0.8..1.25).contains(&d.noise_floor), "{d:?}");
+            assert!((0.63..1.6).contains(&d.clutter) && (0.63..1.6).contains(&d.traffic), "{d:?}");
+            assert!(d.reflectivity.iter().all(|f| (0.63..1.6).contains(f)), "{d:?}");
+        }
+        assert_ne!(draws[0], draws[1], "sequences draw their own values");
+        assert_ne!(draws[0].reflectivity[0], draws[0].reflectivity[1], "one factor per material");
+        let one = [1.0, 1.0];
+        let off = Randomise {
+            gain_db: [0.0, 0.0],
+            noise_floor: one,
+            clutter_density: one,
+            traffic_density: one,
+            reflectivity: one,
+        };
+        assert_eq!(off.draw(&mut stream(0, 0, Stream::Domain, 0)), scene::Domain::neutral());
+        let bad = SynthConfig {
+            randomise: Randomise { gain_db: [1.0, -1.0], ..Randomise::default() },
+            ..SynthConfig::default()
+        };
+        let err = bad.validate().unwrap_err().to_string();
+        assert!(err.contains("randomise.gain_db"), "{err}");
+    }
+
+    #[test]
     fn bad_config_is_an_error() {
         let cfg = SynthConfig { frames: 0, ..SynthConfig::default() };
         assert!(matches!(cfg.validate(), Err(SynthError::Config(_))));

@@ -238,3 +238,14 @@ fn fog_collapses_lidar_range_but_not_radar() {
     let (m_sunny, m_fog) = (mean(sunny), mean(fog));
     assert!((m_fog / m_sunny - 1.0).abs() < 0.3, "radar mean grey sunny {m_sunny} fog {m_fog}");
 }
+
+#[test]
+fn annotated_objects_per_frame_are_radiate_like() {
+    // RADIATE averages 4.6 annotated objects per radar image (Sheeny et al., ICRA 2021) and the
+    // vendored fog_6_0 frames hold 2-3; the generator aims at ~3 over its eight scene layouts.
+    let dir = tempfile::tempdir().unwrap();
+    let summary = generate(dir.path(), &config(8, 1, 0, LidarFiles::Synced));
+    let boxes: usize = summary.sequences.iter().map(|s| s.objects[0].len()).sum();
+    let per_frame = boxes as f64 / 8.0;
+    assert!((1.0..=7.0).contains(&per_frame), "{per_frame} objects per frame");
+}

@@ -85,3 +85,16 @@ fn every_scenario_builds_with_tracks() {
         assert!(w.solids.len() > 20, "{scenario:?}: {} solids", w.solids.len());
     }
 }
+
+#[test]
+fn traffic_and_clutter_factors_scale_the_world() {
+    let count = |factor: f64| {
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        let domain = Domain { traffic: factor, clutter: factor, ..Domain::neutral() };
+        let w = build(Scenario::City, RoadKind::Straight, 10.0, domain, &mut rng);
+        (w.tracks.len(), w.solids.len())
+    };
+    let ((tracks_lo, solids_lo), (tracks_hi, solids_hi)) = (count(0.5), count(2.0));
+    assert!(tracks_hi > tracks_lo, "traffic x4: {tracks_lo} -> {tracks_hi} tracks");
+    assert!(solids_hi > solids_lo, "clutter x4: {solids_lo} -> {solids_hi} solids");
+}
