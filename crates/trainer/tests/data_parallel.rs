@@ -250,7 +250,7 @@ fn trainer_ranks_stay_identical_write_through_rank_0_and_resume_exactly() {
         out: dir.path().join(out),
         device: Device::Cpu,
     };
-    let new = |iterations| Start::New { config: Box::new(micro_config(iterations)), force: false };
+    let new = |iterations| Start::New { config: Box::new(micro_config(iterations)), force: false, init: None };
 
     // Four iterations in one go.
     let whole = run_ranks(&job("whole", new(4)), 2);
