@@ -17,14 +17,36 @@
 //! `running = (1 - momentum) running + momentum * batch`, the variance unbiased by `N / (N - 1)`.
 //!
 //! Weights live under candle-nn's names (`weight`, `bias`, `running_mean`, `running_var`), so
-//! checkpoints are unchanged. On other devices or dtypes the layer is candle-nn's BatchNorm.
+//! checkpoints are unchanged. On other devices or dtypes the layer is candle-nn's BatchNorm, and
+//! [`with_reference_layers`] selects candle-nn's layer on the CPU too (for equivalence tests).
 
+use std::cell::Cell;
 use std::sync::{Arc, Mutex};
 
 use candle_core::backend::BackendStorage;
 use candle_core::{CpuStorage, CustomOp3, DType, Layout, Module, Result, Shape, Tensor, Var};
 use candle_nn::{BatchNorm, BatchNormConfig, VarBuilder};
 use rayon::prelude::*;
+
+thread_local! {
+    /// Set inside [`with_reference_layers`].
+    static REFERENCE: Cell<bool> = const { Cell::new(false) };
+}
+
+/// Runs `f` with every [`BatchNorm2d`] on this thread taking candle-nn's layer (its chain of
+/// element-wise ops) instead of the fused ops: the reference the fused path is checked against,
+/// for example a whole detector's detections with and without the fusion. Results agree to
+/// float tolerance.
+pub fn with_reference_layers<R>(f: impl FnOnce() -> R) -> R {
+    struct Restore(bool);
+    impl Drop for Restore {
+        fn drop(&mut self) {
+            REFERENCE.with(|r| r.set(self.0));
+        }
+    }
+    let _restore = Restore(REFERENCE.with(|r| r.replace(true)));
+    f()
+}
 
 /// BatchNorm over `channels` with affine weight and bias (fused CPU custom op; candle-nn's
 /// BatchNorm elsewhere).
@@ -59,7 +81,7 @@ impl BatchNorm2d {
     /// x: (B, C, H, W). Returns (B, C, H, W). `train`: batch statistics, and the running ones
     /// updated (not while [`crate::recompute::recomputing`]); otherwise the running statistics.
     pub fn forward_t(&self, x: &Tensor, train: bool) -> Result<Tensor> {
-        if !x.device().is_cpu() || x.dtype() != DType::F32 || x.rank() != 4 {
+        if !x.device().is_cpu() || x.dtype() != DType::F32 || x.rank() != 4 || REFERENCE.with(Cell::get) {
             return candle_core::ModuleT::forward_t(&self.inner, x, train);
         }
         let x = x.contiguous()?;

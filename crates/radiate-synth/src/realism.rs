@@ -18,9 +18,9 @@ pub enum RealismError {
     Read {
         /// The sequence folder or file.
         path: PathBuf,
-        /// What radiate-io reported.
+        /// What radiate-io reported (boxed: radiate-io's error is large).
         #[source]
-        source: radiate_io::Error,
+        source: Box<radiate_io::Error>,
     },
     /// A root held no RADIATE sequence, or the sequences held no radar frame.
     #[error("{}: {what}", path.display())]
@@ -109,7 +109,7 @@ impl RealismConfig {
         if !(self.linear_min_length_m > 0.0 && self.linear_min_length_m <= 100.0) {
             return bad(format!("linear_min_length_m must be in (0, 100], got {}", self.linear_min_length_m));
         }
-        if !(self.linear_min_aspect >= 1.0) {
+        if self.linear_min_aspect.is_nan() || self.linear_min_aspect < 1.0 {
             return bad(format!("linear_min_aspect must be at least 1, got {}", self.linear_min_aspect));
         }
         if !(self.grey_per_db > 0.0 && self.grey_per_db <= 50.0) {
@@ -229,7 +229,8 @@ pub fn measure(roots: &[PathBuf], config: &RealismConfig) -> Result<Measurement,
     config.validate()?;
     let mut dirs = Vec::new();
     for root in roots {
-        let found = radiate_io::discover(root).map_err(|source| RealismError::Read { path: root.clone(), source })?;
+        let found = radiate_io::discover(root)
+            .map_err(|source| RealismError::Read { path: root.clone(), source: Box::new(source) })?;
         if found.sequences.is_empty() {
             return Err(RealismError::Empty {
                 path: root.clone(),
@@ -241,10 +242,13 @@ pub fn measure(roots: &[PathBuf], config: &RealismConfig) -> Result<Measurement,
     let mut acc = Accumulator::new();
     let sync = SyncConfig::default();
     for dir in &dirs {
-        let seq = Sequence::open(dir).map_err(|source| RealismError::Read { path: dir.clone(), source })?;
+        let seq =
+            Sequence::open(dir).map_err(|source| RealismError::Read { path: dir.clone(), source: Box::new(source) })?;
         let synced = seq.sync(&sync);
         for k in spaced(synced.len(), config.frames_per_sequence) {
-            let frame = seq.load(&synced[k]).map_err(|source| RealismError::Read { path: dir.clone(), source })?;
+            let frame = seq
+                .load(&synced[k])
+                .map_err(|source| RealismError::Read { path: dir.clone(), source: Box::new(source) })?;
             let (w, h) = (frame.radar.width() as usize, frame.radar.height() as usize);
             acc.radar(frame.radar.as_raw(), w, h, &frame.objects, config);
             if frame.lidar_frame.is_some() {
