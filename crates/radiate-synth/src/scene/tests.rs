@@ -48,10 +48,13 @@ fn rect_overlap_test() {
 
 #[test]
 fn moving_tracks_never_overlap() {
-    for seed in 0..4 {
+    // RADIATE-like traffic (a few objects per frame) leaves some junctions without crossing
+    // traffic: the seeds together must exercise it, not each one.
+    let mut crossing = 0;
+    for seed in 0..8 {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let w = build(Scenario::Suburban, RoadKind::Junction, 12.0, Domain::neutral(), &mut rng);
-        assert!(w.tracks.iter().any(|t| matches!(t.motion, Motion::Lane { road: 1, .. })));
+        crossing += w.tracks.iter().filter(|t| matches!(t.motion, Motion::Lane { road: 1, .. })).count();
         for step in 0..120 {
             let t = step as f64 * 0.1;
             for (i, a) in w.tracks.iter().enumerate() {
@@ -69,6 +72,7 @@ fn moving_tracks_never_overlap() {
             }
         }
     }
+    assert!(crossing >= 2, "only {crossing} tracks on the crossing road over 8 seeds");
 }
 
 #[test]
