@@ -40,13 +40,16 @@ fn measures_the_real_fixture() {
 #[test]
 fn compares_a_generated_set_with_the_fixture() {
     let dir = tempfile::tempdir().unwrap();
-    let cfg = SynthConfig { sequences: 1, frames: 2, lidar_files: LidarFiles::Synced, ..SynthConfig::default() };
+    // Two sequences of two frames: the first sequence of seed 0 can start with an empty road,
+    // and the object statistics need at least one box.
+    let cfg = SynthConfig { sequences: 2, frames: 2, lidar_files: LidarFiles::Synced, ..SynthConfig::default() };
     let summary = radiate_synth::generate(dir.path(), &cfg).unwrap();
     let config = RealismConfig { frames_per_sequence: 2, ..RealismConfig::default() };
     let synth = realism::measure(&[dir.path().to_path_buf()], &config).unwrap();
-    assert_eq!((synth.radar_frames, synth.lidar_scans), (2, 2));
-    let boxes: usize = summary.sequences[0].objects.iter().map(Vec::len).sum();
-    assert!((synth.values["radar.objects_per_frame"] - boxes as f64 / 2.0).abs() < 1e-9);
+    assert_eq!((synth.radar_frames, synth.lidar_scans), (4, 4));
+    let boxes: usize = summary.sequences.iter().flat_map(|s| s.objects.iter()).map(Vec::len).sum();
+    assert!(boxes > 0, "the generated set has no annotated object");
+    assert!((synth.values["radar.objects_per_frame"] - boxes as f64 / 4.0).abs() < 1e-9);
     let real = realism::measure(&[fixture()], &config).unwrap();
     let report = realism::compare(real, synth, &config);
     assert_eq!(report.rows.len(), STATISTICS.len());
