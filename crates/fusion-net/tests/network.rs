@@ -214,7 +214,9 @@ fn gate_maps_are_the_mid_gates_and_absent_elsewhere() {
     assert_eq!((a1.dims(), a2.dims()), ([2, 1, 4, 4].as_slice(), [2, 1, 4, 4].as_slice()));
     for a in [a1, a2] {
         let v = a.flatten_all().unwrap().to_vec1::<f32>().unwrap();
-        assert!(v.iter().all(|x| *x > 0.0 && *x < 1.0), "{v:?}");
+        // Sigmoid gates; with Candle's unseeded init a logit can be large enough that f32
+        // rounds the gate to exactly 0 or 1, so the bounds are closed.
+        assert!(v.iter().all(|x| (0.0..=1.0).contains(x)), "{v:?}");
     }
     let (_varmap, late) = build(&test_config(Fusion::Late));
     assert!(late.gate_maps(&radar, &bev).unwrap().is_none());
