@@ -128,7 +128,11 @@ fn attention_gate_is_in_zero_one_with_one_channel() {
     assert_eq!(alpha.dims(), [2, 1, 5, 7]);
     let values = alpha.flatten_all().unwrap().to_vec1::<f32>().unwrap();
     assert!(values.iter().all(|a| *a >= 0.0 && *a <= 1.0), "{values:?}");
-    assert!(values.iter().any(|a| *a > 0.0 && *a < 1.0));
+    // Large inputs may saturate the sigmoid to exactly 0 or 1 in f32 (Candle's init is
+    // unseeded); small ones keep the logits near the bias, strictly inside (0, 1).
+    let small = gate.alpha(&(&x_r * 1e-3).unwrap(), &(&x_l * 1e-3).unwrap()).unwrap();
+    let small = small.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+    assert!(small.iter().all(|a| *a > 0.0 && *a < 1.0), "{small:?}");
     // The gated output is x_r * (1 + alpha).
     let out = gate.forward(&x_r, &x_l).unwrap();
     let expected = x_r.broadcast_mul(&(alpha + 1.0).unwrap()).unwrap();
