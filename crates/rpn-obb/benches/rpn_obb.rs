@@ -2,8 +2,9 @@
 //! `coco_eval::obb::iou_rotated` (the pre-speed-up path is measured at commit 56f57bc, see
 //! docs/BENCHMARKS.md),
 //! rotated NMS (fast grid path and the naive all-pairs path it replaces) and ROIAlignRotated
-//! (custom op and the Candle-op reference; with the `cuda` feature also on GPU 0). Numbers and
-//! commands: docs/BENCHMARKS.md.
+//! (custom op and the Candle-op reference; with the `cuda` feature also on GPU 0) and the RPN's
+//! 3x3 convolution at the paper's size (per-image matmul on the im2col columns against the
+//! permuted-columns path it replaces). Numbers and commands: docs/BENCHMARKS.md.
 
 use std::hint::black_box;
 
@@ -116,6 +117,26 @@ fn bench_roi_align(c: &mut Criterion) {
     g.finish();
 }
 
+/// The RPN head's 3x3 convolution on the paper's fused map, `(1, 1024, 72, 72)` into 1024
+/// channels (98 GFLOP): the per-image matmul on the im2col columns and the permuted-columns path
+/// it replaced.
+fn bench_rpn_conv(c: &mut Criterion) {
+    use rpn_obb::rpn::{conv3x3_rows, conv3x3_rows_permuted};
+    let dev = Device::Cpu;
+    let x = Tensor::randn(0f32, 1.0, (1, 1024, 72, 72), &dev).unwrap();
+    let w = (Tensor::randn(0f32, 1.0, (1024, 1024, 3, 3), &dev).unwrap() * 0.01).unwrap();
+    let bias = Tensor::zeros(1024, candle_core::DType::F32, &dev).unwrap();
+    let mut g = c.benchmark_group("rpn_conv3x3");
+    g.sample_size(10);
+    g.bench_function("per_image_matmul/b1_c1024_72x72", |b| {
+        b.iter(|| black_box(conv3x3_rows(&x, &w, Some(&bias)).unwrap()))
+    });
+    g.bench_function("permuted_columns/b1_c1024_72x72", |b| {
+        b.iter(|| black_box(conv3x3_rows_permuted(&x, &w, Some(&bias)).unwrap()))
+    });
+    g.finish();
+}
+
 fn bench_head(c: &mut Criterion) {
     use candle_nn::{VarBuilder, VarMap};
     use rpn_obb::{HeadConfig, ImageTargets, OrientedHead};
@@ -187,7 +208,7 @@ fn bench_roi_align_cuda(c: &mut Criterion) {
 }
 
 #[cfg(not(feature = "cuda"))]
-criterion_group!(benches, bench_iou, bench_nms, bench_roi_align, bench_head);
+criterion_group!(benches, bench_iou, bench_nms, bench_roi_align, bench_rpn_conv, bench_head);
 #[cfg(feature = "cuda")]
-criterion_group!(benches, bench_iou, bench_nms, bench_roi_align, bench_head, bench_roi_align_cuda);
+criterion_group!(benches, bench_iou, bench_nms, bench_roi_align, bench_rpn_conv, bench_head, bench_roi_align_cuda);
 criterion_main!(benches);

@@ -419,7 +419,7 @@ impl Rpn {
 
 /// A 3x3, stride-1, padding-1 convolution as im2col + matmul. `x`: `(B, C, H, W)`, `weight`:
 /// `(C_out, C, 3, 3)`, `bias`: `(C_out)`. Returns `(B*H*W, C_out)`, row `(b, y, x)` row-major.
-fn conv3x3_rows(x: &Tensor, weight: &Tensor, bias: Option<&Tensor>) -> candle_core::Result<Tensor> {
+pub fn conv3x3_rows(x: &Tensor, weight: &Tensor, bias: Option<&Tensor>) -> candle_core::Result<Tensor> {
     let (b, c, h, w) = x.dims4()?;
     let c_out = weight.dim(0)?;
     let padded = x.pad_with_zeros(2, 1, 1)?.pad_with_zeros(3, 1, 1)?;
@@ -429,7 +429,35 @@ fn conv3x3_rows(x: &Tensor, weight: &Tensor, bias: Option<&Tensor>) -> candle_co
             shifts.push(padded.narrow(2, ky, h)?.narrow(3, kx, w)?);
         }
     }
-    // (B, C, 9, H, W) -> (B, H, W, C, 9) -> (B*H*W, 9C), column c*9 + ky*3 + kx as the weight.
+    // (B, C, 9, H, W) is already (B, 9C, H*W) with row c*9 + ky*3 + kx, the weight's column
+    // order, so each image is one (C_out, 9C) x (9C, H*W) matmul with no permuted copy of the
+    // columns (9x the input: 191 MB for the paper's 1024 x 72 x 72; the copy was a third of the
+    // convolution's time). Only the (C_out, H*W) output is transposed into rows.
+    let cols = Tensor::stack(&shifts, 2)?.reshape((b, c * 9, h * w))?;
+    let wm = weight.reshape((c_out, c * 9))?;
+    let per_image = (0..b).map(|i| wm.matmul(&cols.get(i)?)).collect::<candle_core::Result<Vec<_>>>()?;
+    let out = Tensor::stack(&per_image, 0)?.transpose(1, 2)?.reshape((b * h * w, c_out))?;
+    match bias {
+        Some(bias) => out.broadcast_add(bias),
+        None => Ok(out),
+    }
+}
+
+/// [`conv3x3_rows`] as it was before: the im2col columns permuted to `(B*H*W, 9C)` rows (a
+/// strided copy of 9x the input) and multiplied by the transposed weight. Kept as the reference
+/// of the test and the side-by-side bench (`benches/rpn_obb.rs`, docs/BENCHMARKS.md). Same
+/// shapes and result.
+#[doc(hidden)]
+pub fn conv3x3_rows_permuted(x: &Tensor, weight: &Tensor, bias: Option<&Tensor>) -> candle_core::Result<Tensor> {
+    let (b, c, h, w) = x.dims4()?;
+    let c_out = weight.dim(0)?;
+    let padded = x.pad_with_zeros(2, 1, 1)?.pad_with_zeros(3, 1, 1)?;
+    let mut shifts = Vec::with_capacity(9);
+    for ky in 0..3 {
+        for kx in 0..3 {
+            shifts.push(padded.narrow(2, ky, h)?.narrow(3, kx, w)?);
+        }
+    }
     let cols = Tensor::stack(&shifts, 2)?.permute((0, 3, 4, 1, 2))?.reshape((b * h * w, c * 9))?;
     let out = cols.matmul(&weight.reshape((c_out, c * 9))?.t()?)?;
     match bias {
@@ -484,6 +512,9 @@ mod tests {
         let ours = conv3x3_rows(x.as_tensor(), wt.as_tensor(), Some(&bias)).unwrap();
         let diff = (&reference - &ours).unwrap().abs().unwrap().max_all().unwrap().to_scalar::<f32>().unwrap();
         assert!(diff < 1e-4, "forward differs by {diff}");
+        let permuted = conv3x3_rows_permuted(x.as_tensor(), wt.as_tensor(), Some(&bias)).unwrap();
+        let diff = (&permuted - &ours).unwrap().abs().unwrap().max_all().unwrap().to_scalar::<f32>().unwrap();
+        assert!(diff < 1e-5, "the per-image matmul differs from the permuted columns by {diff}");
         let up = Tensor::randn(0f32, 1.0, (60, 4), &dev).unwrap();
         let g_ref = (reference * &up).unwrap().sum_all().unwrap().backward().unwrap();
         let g_ours = (ours * &up).unwrap().sum_all().unwrap().backward().unwrap();
