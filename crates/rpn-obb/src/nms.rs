@@ -123,6 +123,22 @@ fn greedy_grid(boxes: &[Obb], order: &[usize], thr: f32) -> Vec<usize> {
     while ((extent[0] / cell).ceil() * (extent[1] / cell).ceil()) > (4 * n).max(16) as f32 {
         cell *= 2.0;
     }
+    // A few large boxes among many small ones would each be entered into most of those cells:
+    // up to n x 4n entries, gigabytes for the thousands of proposals of a barely trained model
+    // whose median box is degenerate. Enlarge the cell until all boxes together occupy at most
+    // 16n cells (at a cell as large as the extent each box occupies at most 2 x 2).
+    let occupancy = |cell: f32| -> f64 {
+        let span = |a: f32, b: f32, o: f32| ((b - o) / cell).floor() as f64 - ((a - o) / cell).floor() as f64 + 1.0;
+        hulls
+            .iter()
+            .zip(&finite)
+            .filter(|(_, f)| **f)
+            .map(|(h, _)| span(h[0], h[2], lo[0]) * span(h[1], h[3], lo[1]))
+            .sum()
+    };
+    while occupancy(cell) > (16 * n).max(64) as f64 {
+        cell *= 2.0;
+    }
     let gw = ((extent[0] / cell).ceil() as usize).max(1);
     let gh = ((extent[1] / cell).ceil() as usize).max(1);
     let cell_range = |h: &[f32; 4]| -> (usize, usize, usize, usize) {
@@ -338,6 +354,36 @@ mod tests {
                     "round {round} thr {thr}"
                 );
             }
+        }
+    }
+
+    /// A barely trained model's proposals: most boxes tiny (the median side far below a pixel),
+    /// a few as large as the image. The grid must not enter every large box into thousands of
+    /// cells, and the result is still the naive one. (Sides stay above 1e-3: below it
+    /// detectron2's tolerances, which `iou_rotated` reproduces, can give far-apart specks an
+    /// IoU above 1, which the naive path follows and the grid, rightly, does not.)
+    #[test]
+    fn degenerate_and_huge_boxes_together_equal_naive() {
+        let mut rng = ChaCha8Rng::seed_from_u64(4);
+        let boxes: Vec<Obb> = (0..2000)
+            .map(|i| {
+                let (x, y) = (rng.random_range(0.0..1152.0), rng.random_range(0.0..1152.0));
+                if i % 10 == 0 {
+                    obb(
+                        x,
+                        y,
+                        rng.random_range(600.0..1152.0),
+                        rng.random_range(600.0..1152.0),
+                        rng.random_range(-90.0..90.0),
+                    )
+                } else {
+                    obb(x, y, rng.random_range(0.01..0.1), rng.random_range(0.01..0.1), rng.random_range(-90.0..90.0))
+                }
+            })
+            .collect();
+        let scores: Vec<f32> = (0..boxes.len()).map(|_| rng.random_range(0.0..1.0)).collect();
+        for thr in [0.2, 0.7] {
+            assert_eq!(nms_rotated(&boxes, &scores, thr), nms_rotated_naive(&boxes, &scores, thr), "thr {thr}");
         }
     }
 
