@@ -1,9 +1,9 @@
 //! The CUDA tasks (docs/GPU.md):
 //!
 //! - `cuda-setup`: installs the CUDA build toolchain from PyPI (scripts/cuda-toolchain.sh).
-//! - `cuda-check`: `cargo build --release --workspace --all-targets --features cuda` (library,
-//!   binaries, test and bench binaries) with that toolchain, failing loudly when it does not
-//!   build, then `cuda-emulate`.
+//! - `cuda-check`: `cargo build --release --workspace --all-targets --features cuda
+//!   --target-dir target/cuda` (library, binaries, test and bench binaries) with that toolchain,
+//!   failing loudly when it does not build, then `cuda-emulate`.
 //! - `cuda-emulate`: the CUDA kernels run on the CPU through xtask/gpu/emu/cuda_emu.h against
 //!   direct references (logic only: no PTX, driver or timing).
 //! - `gpu-check`: the half that runs here: the CUDA build, then one folder (target/gpu-check/,
@@ -18,8 +18,20 @@ use std::time::Instant;
 use anyhow::{Context, Result, bail};
 
 /// The one CUDA build command: every CUDA task uses exactly these arguments, so candle-kernels'
-/// nvcc step (about 20 minutes on 2 cores) runs once and stays cached.
-const CUDA_BUILD: &[&str] = &["build", "--release", "--locked", "--workspace", "--all-targets", "--features", "cuda"];
+/// nvcc step (about 20 minutes on 2 cores) runs once and stays cached. Its own target folder:
+/// in target/release the CUDA `radfuse` would replace the CPU one, which then no longer starts
+/// on a machine without the driver library until a plain build relinks it.
+const CUDA_BUILD: &[&str] = &[
+    "build",
+    "--release",
+    "--locked",
+    "--workspace",
+    "--all-targets",
+    "--features",
+    "cuda",
+    "--target-dir",
+    "target/cuda",
+];
 
 /// What travels to the GPU machine: 64 MiB (the device tool's limit).
 const MAX_PACK_BYTES: u64 = 64 << 20;
