@@ -132,7 +132,7 @@ pub struct StatisticDef {
 pub const RANGE_BANDS_M: [(f64, f64); 5] = [(0.0, 5.0), (5.0, 20.0), (20.0, 40.0), (40.0, 70.0), (70.0, 100.0)];
 
 /// Every statistic the report measures, in report order.
-pub const STATISTICS: [StatisticDef; 25] = [
+pub const STATISTICS: [StatisticDef; 29] = [
     StatisticDef { name: "radar.grey_mean", description: "mean grey inside the 100 m disc" },
     StatisticDef { name: "radar.grey_p50", description: "median grey (the background level)" },
     StatisticDef { name: "radar.grey_p90", description: "90th percentile grey" },
@@ -160,6 +160,10 @@ pub const STATISTICS: [StatisticDef; 25] = [
     StatisticDef { name: "radar.range_20_40m", description: "mean grey 20-40 m" },
     StatisticDef { name: "radar.range_40_70m", description: "mean grey 40-70 m" },
     StatisticDef { name: "radar.range_70_100m", description: "mean grey 70-100 m" },
+    StatisticDef { name: "radar.bright_5_20m", description: "fraction of pixels at or above bright_grey, 5-20 m" },
+    StatisticDef { name: "radar.bright_20_40m", description: "fraction of pixels at or above bright_grey, 20-40 m" },
+    StatisticDef { name: "radar.bright_40_70m", description: "fraction of pixels at or above bright_grey, 40-70 m" },
+    StatisticDef { name: "radar.bright_70_100m", description: "fraction of pixels at or above bright_grey, 70-100 m" },
     StatisticDef {
         name: "radar.object_peak",
         description: "mean over boxes of the 95th percentile grey inside the box",
@@ -364,6 +368,9 @@ struct Accumulator {
     bright_linear: f64,
     band_sum: [f64; 5],
     band_n: [f64; 5],
+    /// Bright pixels per range band: where the structure lies (the mean grey per band hides a
+    /// scene of few bright structures on a brighter floor).
+    band_bright: [f64; 5],
     object_peak: f64,
     inside_sum: f64,
     inside_n: f64,
@@ -443,6 +450,9 @@ impl Accumulator {
                 if let Some(b) = RANGE_BANDS_M.iter().position(|&(lo, hi)| r_m >= lo && r_m < hi) {
                     self.band_sum[b] += g as f64;
                     self.band_n[b] += 1.0;
+                    if g >= config.bright_grey {
+                        self.band_bright[b] += 1.0;
+                    }
                 }
                 if g >= config.bright_grey {
                     bright_mask[row * w + col] = true;
@@ -601,6 +611,12 @@ impl Accumulator {
         for (k, name) in band_names.iter().enumerate() {
             if self.band_n[k] > 0.0 {
                 put(name, self.band_sum[k] / self.band_n[k]);
+            }
+        }
+        let bright_names = ["radar.bright_5_20m", "radar.bright_20_40m", "radar.bright_40_70m", "radar.bright_70_100m"];
+        for (k, name) in bright_names.iter().enumerate() {
+            if self.band_n[k + 1] > 0.0 {
+                put(name, self.band_bright[k + 1] / self.band_n[k + 1]);
             }
         }
         if self.boxes > 0 {
@@ -861,6 +877,21 @@ mod tests {
         let disc = m.values["radar.bright_fraction"];
         assert!(disc > 0.0);
         assert!((v("radar.linear_fraction") - 0.5).abs() < 1e-9);
+        // Per band: the line lies at 30-37 m, the box at 77-81 m.
+        let band_pixels = |lo: f64, hi: f64| {
+            let mut n = 0usize;
+            for row in 0..W {
+                for col in 0..W {
+                    let r = (col as f64 + 0.5 - 576.0).hypot(row as f64 + 0.5 - 576.0);
+                    n += usize::from(r < DISC_PX && (lo..hi).contains(&(r * PX_M)));
+                }
+            }
+            n as f64
+        };
+        assert_eq!(v("radar.bright_5_20m"), 0.0);
+        assert_eq!(v("radar.bright_40_70m"), 0.0);
+        assert!((v("radar.bright_20_40m") - 200.0 / band_pixels(20.0, 40.0)).abs() < 1e-12);
+        assert!((v("radar.bright_70_100m") - 200.0 / band_pixels(70.0, 100.0)).abs() < 1e-12);
         assert!(!m.values.contains_key("lidar.points_per_scan"), "no scan, no Lidar statistic");
     }
 
