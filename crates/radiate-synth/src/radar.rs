@@ -22,9 +22,12 @@ pub const CART_SIZE: usize = 1152;
 const SUB_RAYS: usize = 4;
 /// Range of the reference for the range law (m): a target there keeps its material power.
 const R_REF: f64 = 20.0;
-/// Exponent of the range law of the displayed power, `(R_REF / r)^RANGE_EXP` (the Navtech
-/// output is already partly range-compensated; [fit] to the sample's far-range brightness).
-const RANGE_EXP: f64 = 0.6;
+/// Exponent of the range law of the displayed power, `(R_REF / r)^RANGE_EXP`: 0, the Navtech
+/// output range-compensated for extended targets. [fit] with the elevation pattern
+/// ([`ELEVATION_SIGMA_DEG`]) to the real sample's bright pixels per range band; 0.6 (fitted to
+/// the far-range mean grey alone, before the elevation pattern) left the 40-70 m band with half
+/// the real sample's bright pixels.
+const RANGE_EXP: f64 = 0.0;
 /// Main-lobe Gaussian sigma in columns: 1.8 degrees two-way beam width (CTS350-X datasheet
 /// horizontal beamwidth 1.8 deg) = 2 columns FWHM, sigma = 2 / 2.355.
 const MAIN_LOBE_SIGMA: f64 = 0.85;
@@ -104,6 +107,7 @@ fn trace(world: &World, o: [f64; 2], dir: [f64; 2], hits: &[Hit], weather: &Weat
     // Active volume objects: (exit distance, power per metre, extinction per metre, transmit).
     let mut volumes: Vec<(f64, f64, f64, f64)> = Vec::new();
     let step_att = (-weather.radar_attenuation_per_m * RANGE_RES_M).exp();
+
     for b in 0..RANGE_BINS {
         let r_hi = (b + 1) as f64 * RANGE_RES_M;
         let r_mid = (b as f64 + 0.5) * RANGE_RES_M;
@@ -113,7 +117,10 @@ fn trace(world: &World, o: [f64; 2], dir: [f64; 2], hits: &[Hit], weather: &Weat
             let props = h.material.props();
             let c = h.cos_in;
             let reflect = h.reflect * world.domain.reflectivity[h.material.index()];
-            let ret = reflect * (props.radar_facing * c.powi(props.facing_exp) + props.radar_diffuse * c);
+            // The elevation pattern dims what lies below (or above) the beam: low objects and
+            // the ground near the sensor.
+            let g_el = elevation_gain(h.z0, h.z1, h.d_in);
+            let ret = g_el * reflect * (props.radar_facing * c.powi(props.facing_exp) + props.radar_diffuse * c);
             if ret > 0.0 {
                 // A surface return spreads over the bin it starts in and the next one.
                 // Rough surfaces (facades, fences) return from a few tens of cm behind the
@@ -139,7 +146,7 @@ fn trace(world: &World, o: [f64; 2], dir: [f64; 2], hits: &[Hit], weather: &Weat
                 props.radar_extinction
             };
             if props.radar_volume > 0.0 {
-                volumes.push((h.d_out, props.radar_volume * reflect, extinction, transmit));
+                volumes.push((h.d_out, props.radar_volume * reflect * g_el, extinction, transmit));
             } else {
                 trans *= transmit;
             }
@@ -172,9 +179,36 @@ fn trace(world: &World, o: [f64; 2], dir: [f64; 2], hits: &[Hit], weather: &Weat
             Ground::Verge => VERGE_SIGMA * tex,
         } * ground_texture(q);
         let grazing = (10.0 / r_mid.max(2.0)).min(2.0);
-        profile[b] += sigma * grazing * trans;
+        profile[b] += sigma * grazing * elevation_gain(0.0, 0.0, r_mid) * trans;
         trans *= step_att;
     }
+}
+
+/// Height of the antenna above the road (m; the sensor on the car's roof).
+const ANTENNA_HEIGHT_M: f64 = 1.9;
+/// Two-way elevation pattern: a Gaussian main lobe around the horizon of this sigma (degrees)
+/// over a floor (the side lobes and the beam's spill). [fit] with the range law
+/// ([`RANGE_EXP`]) to the real sample's bright pixels per range band
+/// (`radar.bright_5_20m` ... `_70_100m`, docs/SYNTHETIC.md): without it the ground and the low
+/// objects within 20 m of the sensor took the full beam and that band held twice the real
+/// sample's bright pixels, the 40-70 m band half.
+const ELEVATION_SIGMA_DEG: f64 = 2.0;
+const ELEVATION_FLOOR: f64 = 0.05;
+
+/// Gain of the elevation pattern for an object spanning heights `z0..z1` (m) at distance `d`:
+/// the pattern at the object's elevation nearest the beam axis, so 1 when the span crosses the
+/// antenna's height and [`ELEVATION_FLOOR`] far off the beam (the road 5 m from the sensor lies
+/// 21 degrees below it; a car's roof at 10 m, 2.3 degrees).
+fn elevation_gain(z0: f64, z1: f64, d: f64) -> f64 {
+    let dz = if z1 < ANTENNA_HEIGHT_M {
+        z1 - ANTENNA_HEIGHT_M
+    } else if z0 > ANTENNA_HEIGHT_M {
+        z0 - ANTENNA_HEIGHT_M
+    } else {
+        0.0
+    };
+    let e = dz.atan2(d.max(0.5)) / ELEVATION_SIGMA_DEG.to_radians();
+    ELEVATION_FLOOR + (1.0 - ELEVATION_FLOOR) * (-0.5 * e * e).exp()
 }
 
 /// Kerb backscatter (noise units at R_REF, times the grazing factor): 10, down from 30, which

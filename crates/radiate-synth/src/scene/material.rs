@@ -67,26 +67,28 @@ impl Material {
             Material::Building => {
                 // Diffuse 2500 (was 1500): facades return along their whole length at grazing
                 // incidence (windows, drainpipes, corners), the continuous lines of real street
-                // images (`radar.linear_fraction`, docs/SYNTHETIC.md).
-                Props { radar_facing: 8000.0, facing_exp: 10, radar_diffuse: 2500.0, lidar_intensity: 22.0, ..base }
+                // images (`radar.linear_fraction`, docs/SYNTHETIC.md). Every static surface
+                // doubled (+3 dB) with the elevation pattern and the flat range law (radar.rs):
+                // the 40-70 m band's bright pixels (`radar.bright_40_70m`).
+                Props { radar_facing: 16000.0, facing_exp: 10, radar_diffuse: 5000.0, lidar_intensity: 22.0, ..base }
             }
             Material::Wall => Props {
-                radar_facing: 3000.0,
-                radar_diffuse: 300.0,
+                radar_facing: 6000.0,
+                radar_diffuse: 600.0,
                 radar_transmit: 0.05,
                 lidar_intensity: 28.0,
                 ..base
             },
             Material::Barrier => Props {
-                radar_facing: 4000.0,
+                radar_facing: 8000.0,
                 facing_exp: 30,
-                radar_diffuse: 150.0,
+                radar_diffuse: 300.0,
                 radar_transmit: 0.35,
                 lidar_intensity: 45.0,
                 ..base
             },
             Material::Pole => Props {
-                radar_facing: 2000.0,
+                radar_facing: 4000.0,
                 facing_exp: 2,
                 radar_diffuse: 0.0,
                 radar_transmit: 0.3,
@@ -108,10 +110,14 @@ impl Material {
                 ..base
             },
             Material::Person => Props { radar_diffuse: 80.0, radar_transmit: 0.6, lidar_intensity: 14.0, ..base },
+            // Volume 1500 /m and extinction 0.2 /m (were 1000 and 0.1): foliage returns from a
+            // rim facing the sensor and dims what lies inside, the thin arcs of real polar images
+            // (`radar.linear_fraction` 0.65 -> 0.75 of the real sample's), with the bright
+            // pixels per range band kept (docs/SYNTHETIC.md).
             Material::Vegetation => Props {
-                radar_diffuse: 150.0,
-                radar_volume: 1000.0,
-                radar_extinction: 0.1,
+                radar_diffuse: 300.0,
+                radar_volume: 1500.0,
+                radar_extinction: 0.2,
                 radar_transmit: 1.0,
                 lidar_intensity: 30.0,
                 lidar_solid: 0.55,
