@@ -2,7 +2,8 @@
 //! `coco_eval::obb::iou_rotated` (the pre-speed-up path is measured at commit 56f57bc, see
 //! docs/BENCHMARKS.md),
 //! rotated NMS (fast grid path and the naive all-pairs path it replaces) and ROIAlignRotated
-//! (custom op and the Candle-op reference; with the `cuda` feature also on GPU 0) and the RPN's
+//! (custom op and the Candle-op reference, and at the paper's size the channels-last forward
+//! against the per-plane gather it replaced; with the `cuda` feature also on GPU 0) and the RPN's
 //! 3x3 convolution at the paper's size (per-image matmul on the im2col columns against the
 //! permuted-columns path it replaces). Numbers and commands: docs/BENCHMARKS.md.
 
@@ -117,6 +118,28 @@ fn bench_roi_align(c: &mut Criterion) {
     g.finish();
 }
 
+/// ROIAlignRotated's CPU forward at the paper's inference size: the fused `(1, 1024, 72, 72)`
+/// map, 1000 test proposals, 7 x 7 bins of 2 x 2 samples (`sampling_ratio = 2`), on host
+/// slices: channels last (the custom op's path) against the per-plane gather it replaced.
+fn bench_roi_align_paper(c: &mut Criterion) {
+    use rpn_obb::roi_align::{forward_cpu, forward_cpu_planar};
+    let dims = (1, 1024, 72, 72);
+    let mut rng = ChaCha8Rng::seed_from_u64(5);
+    let features: Vec<f32> = (0..dims.1 * dims.2 * dims.3).map(|_| rng.random_range(-1.0..1.0)).collect();
+    let (boxes, _) = proposals(1000, 6);
+    let rois: Vec<f32> = boxes.iter().flat_map(|b| [0.0, b.cx, b.cy, b.w, b.h, b.angle]).collect();
+    let cfg = RoiAlignConfig { pooled: 7, sampling_ratio: 2 };
+    let mut g = c.benchmark_group("roi_align_rotated");
+    g.sample_size(10);
+    g.bench_function("fwd/channels_last/c1024_72x72_r1000", |b| {
+        b.iter(|| forward_cpu(black_box(&features), &rois, dims, 1.0 / 16.0, cfg).unwrap())
+    });
+    g.bench_function("fwd/planar/c1024_72x72_r1000", |b| {
+        b.iter(|| forward_cpu_planar(black_box(&features), &rois, dims, 1.0 / 16.0, cfg).unwrap())
+    });
+    g.finish();
+}
+
 /// The RPN head's 3x3 convolution on the paper's fused map, `(1, 1024, 72, 72)` into 1024
 /// channels (98 GFLOP): the per-image matmul on the im2col columns (since the custom op of
 /// `rpn_obb::conv3x3`, on slabs of rows) and the permuted-columns path it replaced.
@@ -208,7 +231,16 @@ fn bench_roi_align_cuda(c: &mut Criterion) {
 }
 
 #[cfg(not(feature = "cuda"))]
-criterion_group!(benches, bench_iou, bench_nms, bench_roi_align, bench_rpn_conv, bench_head);
+criterion_group!(benches, bench_iou, bench_nms, bench_roi_align, bench_roi_align_paper, bench_rpn_conv, bench_head);
 #[cfg(feature = "cuda")]
-criterion_group!(benches, bench_iou, bench_nms, bench_roi_align, bench_rpn_conv, bench_head, bench_roi_align_cuda);
+criterion_group!(
+    benches,
+    bench_iou,
+    bench_nms,
+    bench_roi_align,
+    bench_roi_align_paper,
+    bench_rpn_conv,
+    bench_head,
+    bench_roi_align_cuda
+);
 criterion_main!(benches);

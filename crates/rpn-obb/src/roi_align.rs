@@ -226,7 +226,75 @@ impl CustomOp2 for RoiAlignRotatedBackward {
 
 /// Forward on host slices: `features` `(B, C, H, W)` row-major, `rois` `(R, 6)`. Returns
 /// `(R, C, P, P)` row-major.
-pub(crate) fn forward_cpu(
+///
+/// Channels last: the map is first copied to `(B, H, W, C)`, so that each bilinear tap reads
+/// one contiguous run of `C` values (a vectorisable multiply-add per tap) instead of `C`
+/// scattered loads from `C` planes. Each output value is the same sum in the same order as
+/// [`forward_cpu_planar`], the path it replaces, so the two agree bit for bit (test
+/// `channels_last_forward_equals_planar_bit_for_bit`; bench `roi_align_rotated/fwd/*`,
+/// docs/BENCHMARKS.md).
+#[doc(hidden)]
+pub fn forward_cpu(
+    features: &[f32],
+    rois: &[f32],
+    dims: (usize, usize, usize, usize),
+    spatial_scale: f32,
+    cfg: RoiAlignConfig,
+) -> candle_core::Result<Vec<f32>> {
+    let (b, c, h, w) = dims;
+    let bins = cfg.pooled * cfg.pooled;
+    let plans = plan_all(rois, b, h, w, spatial_scale, cfg)?;
+    let mut out = vec![0f32; plans.len() * c * bins];
+    if c * bins == 0 || plans.is_empty() {
+        return Ok(out);
+    }
+    let hwc = channels_last(features, dims);
+    out.par_chunks_mut(c * bins).zip(plans.par_iter()).for_each(|(roi_out, plan)| {
+        let per_bin = plan.grid_h * plan.grid_w;
+        let image = &hwc[plan.batch * h * w * c..][..h * w * c];
+        let mut acc = vec![0f32; c];
+        for bin in 0..bins {
+            acc.fill(0.0);
+            for s in &plan.samples[bin * per_bin..(bin + 1) * per_bin] {
+                let [p0, p1, p2, p3] = s.pos.map(|p| &image[p as usize * c..][..c]);
+                let [w0, w1, w2, w3] = s.w;
+                for ((((a, &v0), &v1), &v2), &v3) in acc.iter_mut().zip(p0).zip(p1).zip(p2).zip(p3) {
+                    *a += w0 * v0 + w1 * v1 + w2 * v2 + w3 * v3;
+                }
+            }
+            for (ch, &a) in acc.iter().enumerate() {
+                roi_out[ch * bins + bin] = a / plan.count;
+            }
+        }
+    });
+    Ok(out)
+}
+
+/// `(B, C, H, W)` -> `(B, H, W, C)`, 64 positions of one image at a time: each channel's run of
+/// 64 is read at once, and the 64 x C block written stays in cache (256 KiB at C = 1024).
+fn channels_last(features: &[f32], (b, c, h, w): (usize, usize, usize, usize)) -> Vec<f32> {
+    const TILE: usize = 64;
+    let hw = h * w;
+    let mut out = vec![0f32; b * hw * c];
+    out.par_chunks_mut(hw * c).enumerate().for_each(|(bi, out_image)| {
+        let image = &features[bi * c * hw..][..c * hw];
+        out_image.par_chunks_mut(TILE * c).enumerate().for_each(|(t, chunk)| {
+            let (p0, n) = (t * TILE, chunk.len() / c);
+            for ch in 0..c {
+                let plane = &image[ch * hw + p0..][..n];
+                for (j, &v) in plane.iter().enumerate() {
+                    chunk[j * c + ch] = v;
+                }
+            }
+        });
+    });
+    out
+}
+
+/// The forward as it was: per RoI, per channel, the taps gathered from that channel's plane.
+/// Kept as the reference [`forward_cpu`] is tested and benchmarked against.
+#[doc(hidden)]
+pub fn forward_cpu_planar(
     features: &[f32],
     rois: &[f32],
     dims: (usize, usize, usize, usize),
@@ -599,6 +667,24 @@ mod tests {
             let diff = max_abs_diff(&got, &want);
             assert!(diff < 1e-5, "seed {seed} ratio {ratio}: max diff {diff}");
         }
+    }
+
+    #[test]
+    fn channels_last_forward_equals_planar_bit_for_bit() {
+        // Channel counts below, at and across the transpose's 64-wide tiles, and positions
+        // (11 x 13 = 143) that leave a partial tile per image.
+        for (seed, c, ratio) in [(4, 3, 2), (5, 64, 0), (6, 130, 2)] {
+            let dims = (2, c, 11, 13);
+            let cfg = RoiAlignConfig { pooled: 7, sampling_ratio: ratio };
+            let (feats, rois) = random_case(seed, dims, 9, 8.0);
+            let flat: Vec<f32> = rois.iter().flatten().copied().collect();
+            let got = forward_cpu(&feats, &flat, dims, 0.125, cfg).unwrap();
+            let want = forward_cpu_planar(&feats, &flat, dims, 0.125, cfg).unwrap();
+            assert_eq!(got.len(), 9 * c * 49);
+            assert!(got.iter().zip(&want).all(|(a, b)| a.to_bits() == b.to_bits()), "seed {seed}, {c} channels");
+        }
+        let empty = forward_cpu(&[0.0; 6], &[], (1, 1, 2, 3), 1.0, RoiAlignConfig::default()).unwrap();
+        assert!(empty.is_empty());
     }
 
     #[test]
