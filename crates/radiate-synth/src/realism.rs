@@ -132,7 +132,7 @@ pub struct StatisticDef {
 pub const RANGE_BANDS_M: [(f64, f64); 5] = [(0.0, 5.0), (5.0, 20.0), (20.0, 40.0), (40.0, 70.0), (70.0, 100.0)];
 
 /// Every statistic the report measures, in report order.
-pub const STATISTICS: [StatisticDef; 29] = [
+pub const STATISTICS: [StatisticDef; 30] = [
     StatisticDef { name: "radar.grey_mean", description: "mean grey inside the 100 m disc" },
     StatisticDef { name: "radar.grey_p50", description: "median grey (the background level)" },
     StatisticDef { name: "radar.grey_p90", description: "90th percentile grey" },
@@ -149,6 +149,10 @@ pub const STATISTICS: [StatisticDef; 29] = [
     StatisticDef {
         name: "radar.speckle_corr_azimuth",
         description: "polar image: correlation of neighbouring azimuths' grey (local mean removed, non-bright cells 5-90 m)",
+    },
+    StatisticDef {
+        name: "radar.speckle_corr_azimuth_2",
+        description: "polar image: the same two azimuths apart (how far the azimuth correlation reaches)",
     },
     StatisticDef { name: "radar.bright_fraction", description: "fraction of disc pixels at or above bright_grey" },
     StatisticDef {
@@ -387,7 +391,7 @@ struct Accumulator {
     intensity_sum: f64,
     /// Polar frames measured, and the pair sums of the neighbour correlations (range, azimuth).
     polar_frames: usize,
-    corr: [PairSums; 2],
+    corr: [PairSums; 3],
     kinds: std::collections::BTreeSet<String>,
 }
 
@@ -544,6 +548,9 @@ impl Accumulator {
                 if c + 1 < w && quiet(r, c + 1) {
                     self.corr[1].add(x, hp(r, c + 1));
                 }
+                if c + 2 < w && quiet(r, c + 2) {
+                    self.corr[2].add(x, hp(r, c + 2));
+                }
             }
         }
     }
@@ -596,6 +603,7 @@ impl Accumulator {
         if self.polar_frames > 0 {
             put("radar.speckle_corr_range", self.corr[0].correlation());
             put("radar.speckle_corr_azimuth", self.corr[1].correlation());
+            put("radar.speckle_corr_azimuth_2", self.corr[2].correlation());
         }
         put("radar.bright_fraction", self.bright / n_disc as f64);
         if self.bright > 0.0 {
@@ -840,6 +848,8 @@ mod tests {
         let (range, azimuth) = (acc.corr[0].correlation(), acc.corr[1].correlation());
         assert!((range - 0.5).abs() < 0.05, "range correlation {range}");
         assert!(azimuth.abs() < 0.05, "azimuth correlation {azimuth}");
+        let azimuth_2 = acc.corr[2].correlation();
+        assert!(azimuth_2.abs() < 0.05, "azimuth correlation at lag 2 {azimuth_2}");
         // Bright cells are left out; an image of the wrong size is not measured.
         let mut acc = Accumulator::new();
         acc.polar(&vec![200u8; w * h], &RealismConfig::default());
