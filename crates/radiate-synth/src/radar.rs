@@ -31,8 +31,14 @@ const RANGE_EXP: f64 = 0.0;
 /// Main-lobe Gaussian sigma in columns: 1.8 degrees two-way beam width (CTS350-X datasheet
 /// horizontal beamwidth 1.8 deg) = 2 columns FWHM, sigma = 2 / 2.355.
 const MAIN_LOBE_SIGMA: f64 = 0.85;
-/// Side-lobe level at 3 columns off the beam axis (-26 dB), falling as 1/k^1.2 to 25 columns.
-const SIDE_LOBE: f64 = 0.01;
+/// Side-lobe level at 3 columns off the beam axis, falling as 1/k^1.2 to 25 columns: 0.1
+/// (-15 dB at 3 columns, -25 dB at 25; 0.01 until session 23). [fit] as the sensor's whole
+/// azimuth spread beyond the main lobe (antenna side lobes, the turn during each azimuth's
+/// chirps, the Cartesian resampling), to the real sample's azimuth correlation two columns
+/// apart (`radar.speckle_corr_azimuth_2`: 0.07 synthetic against 0.17 real at 0.01), its
+/// arcs around strong returns (`radar.linear_fraction` 0.75 -> 1.08 of the real) and the
+/// surround of its vehicles (`radar.object_contrast` 1.39 -> 1.22 of the real).
+const SIDE_LOBE: f64 = 0.1;
 /// Half width of the azimuth kernel (columns).
 const KERNEL_HALF: usize = 25;
 /// Objects lower than this (m) shadow only part of the beam (antenna height ~1.9 m).
@@ -192,7 +198,7 @@ const ANTENNA_HEIGHT_M: f64 = 1.9;
 /// (`radar.bright_5_20m` ... `_70_100m`, docs/SYNTHETIC.md): without it the ground and the low
 /// objects within 20 m of the sensor took the full beam and that band held twice the real
 /// sample's bright pixels, the 40-70 m band half.
-const ELEVATION_SIGMA_DEG: f64 = 2.0;
+const ELEVATION_SIGMA_DEG: f64 = 1.5;
 const ELEVATION_FLOOR: f64 = 0.05;
 
 /// Gain of the elevation pattern for an object spanning heights `z0..z1` (m) at distance `d`:
