@@ -113,7 +113,6 @@ fn trace(world: &World, o: [f64; 2], dir: [f64; 2], hits: &[Hit], weather: &Weat
     // Active volume objects: (exit distance, power per metre, extinction per metre, transmit).
     let mut volumes: Vec<(f64, f64, f64, f64)> = Vec::new();
     let step_att = (-weather.radar_attenuation_per_m * RANGE_RES_M).exp();
-
     for b in 0..RANGE_BINS {
         let r_hi = (b + 1) as f64 * RANGE_RES_M;
         let r_mid = (b as f64 + 0.5) * RANGE_RES_M;
@@ -194,7 +193,7 @@ fn trace(world: &World, o: [f64; 2], dir: [f64; 2], hits: &[Hit], weather: &Weat
 const ANTENNA_HEIGHT_M: f64 = 1.9;
 /// Two-way elevation pattern: a Gaussian main lobe around the horizon of this sigma (degrees)
 /// over a floor (the side lobes and the beam's spill). [fit] with the range law
-/// ([`RANGE_EXP`]) to the real sample's bright pixels per range band
+/// ([`RANGE_EXP`]) and the azimuth side lobes ([`SIDE_LOBE`]; 2 degrees with the weaker ones) to the real sample's bright pixels per range band
 /// (`radar.bright_5_20m` ... `_70_100m`, docs/SYNTHETIC.md): without it the ground and the low
 /// objects within 20 m of the sensor took the full beam and that band held twice the real
 /// sample's bright pixels, the 40-70 m band half.
