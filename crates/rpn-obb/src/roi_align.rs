@@ -241,11 +241,10 @@ pub fn forward_cpu(
     spatial_scale: f32,
     cfg: RoiAlignConfig,
 ) -> candle_core::Result<Vec<f32>> {
-    let (b, c, h, w) = dims;
+    let (_, c, h, w) = dims;
     let bins = cfg.pooled * cfg.pooled;
-    let plans = plan_all(rois, b, h, w, spatial_scale, cfg)?;
-    let mut out = vec![0f32; plans.len() * c * bins];
-    if c * bins == 0 || plans.is_empty() {
+    let (plans, mut out) = plan_output(rois, dims, spatial_scale, cfg)?;
+    if out.is_empty() {
         return Ok(out);
     }
     let hwc = channels_last(features, dims);
@@ -268,6 +267,19 @@ pub fn forward_cpu(
         }
     });
     Ok(out)
+}
+
+/// Both forwards' start: the sampling plan of every RoI and the zeroed `(R, C, P, P)` output
+/// (empty when there is nothing to pool: no RoI, no channel or no bin).
+fn plan_output(
+    rois: &[f32],
+    (b, c, h, w): (usize, usize, usize, usize),
+    spatial_scale: f32,
+    cfg: RoiAlignConfig,
+) -> candle_core::Result<(Vec<RoiPlan>, Vec<f32>)> {
+    let plans = plan_all(rois, b, h, w, spatial_scale, cfg)?;
+    let out = vec![0f32; plans.len() * c * cfg.pooled * cfg.pooled];
+    Ok((plans, out))
 }
 
 /// `(B, C, H, W)` -> `(B, H, W, C)`, 64 positions of one image at a time: each channel's run of
@@ -301,11 +313,10 @@ pub fn forward_cpu_planar(
     spatial_scale: f32,
     cfg: RoiAlignConfig,
 ) -> candle_core::Result<Vec<f32>> {
-    let (b, c, h, w) = dims;
+    let (_, c, h, w) = dims;
     let bins = cfg.pooled * cfg.pooled;
-    let plans = plan_all(rois, b, h, w, spatial_scale, cfg)?;
-    let mut out = vec![0f32; plans.len() * c * bins];
-    if c * bins == 0 {
+    let (plans, mut out) = plan_output(rois, dims, spatial_scale, cfg)?;
+    if out.is_empty() {
         return Ok(out);
     }
     out.par_chunks_mut(c * bins).zip(plans.par_iter()).for_each(|(roi_out, plan)| {
