@@ -389,7 +389,8 @@ struct Accumulator {
     elev_sq: f64,
     intensity_hist: Vec<u64>,
     intensity_sum: f64,
-    /// Polar frames measured, and the pair sums of the neighbour correlations (range, azimuth).
+    /// Polar frames measured, and the pair sums of the neighbour correlations (one range bin,
+    /// one azimuth, two azimuths apart).
     polar_frames: usize,
     corr: [PairSums; 3],
     kinds: std::collections::BTreeSet<String>,
@@ -449,16 +450,17 @@ impl Accumulator {
                     continue;
                 }
                 let g = img[row * w + col];
+                let bright = g >= config.bright_grey;
                 self.hist[g as usize] += 1;
                 let r_m = r * PX_M;
                 if let Some(b) = RANGE_BANDS_M.iter().position(|&(lo, hi)| r_m >= lo && r_m < hi) {
                     self.band_sum[b] += g as f64;
                     self.band_n[b] += 1.0;
-                    if g >= config.bright_grey {
+                    if bright {
                         self.band_bright[b] += 1.0;
                     }
                 }
-                if g >= config.bright_grey {
+                if bright {
                     bright_mask[row * w + col] = true;
                 } else {
                     let gf = g as f64;
@@ -510,7 +512,7 @@ impl Accumulator {
 
     /// A polar image (`POLAR_AZIMUTHS` wide, `POLAR_RANGE_BINS` high: row = range bin): the
     /// correlation of each non-bright cell's grey, minus its local mean, with its neighbour one
-    /// range bin further and one azimuth clockwise.
+    /// range bin further, one azimuth clockwise and two azimuths clockwise.
     fn polar(&mut self, img: &[u8], config: &RealismConfig) {
         let w = radiate_io::radar::POLAR_AZIMUTHS as usize;
         let h = radiate_io::radar::POLAR_RANGE_BINS as usize;
