@@ -71,6 +71,9 @@ pub(crate) fn render_polar(
     let mut profile = vec![0f64; RANGE_BINS];
     let gain: Vec<f64> =
         (0..RANGE_BINS).map(|b| (R_REF / ((b as f64 + 0.5) * RANGE_RES_M).max(4.0)).powf(RANGE_EXP)).collect();
+    // The elevation pattern's gain on the ground, per range bin (the same for every ray).
+    let ground_el: Vec<f64> =
+        (0..RANGE_BINS).map(|b| elevation_gain(0.0, 0.0, (b as f64 + 0.5) * RANGE_RES_M)).collect();
 
     for col in 0..AZIMUTHS {
         let t = t_end - sweep + (col as f64 + 0.5) / AZIMUTHS as f64 * sweep;
@@ -85,7 +88,7 @@ pub(crate) fn render_polar(
             let az = (col as f64 + (sub as f64 + 0.5) / SUB_RAYS as f64 - 0.5) * TAU / AZIMUTHS as f64;
             let dir = world_dir(heading, az);
             scene::cast(o, dir, reach, &solids, &mut hits);
-            trace(world, o, dir, &hits, weather, &mut profile);
+            trace(world, o, dir, &hits, weather, &ground_el, &mut profile);
         }
         for (b, p) in profile.iter().enumerate() {
             power[b * AZIMUTHS + col] = p / SUB_RAYS as f64 * gain[b];
@@ -105,8 +108,17 @@ pub(crate) fn world_dir(heading: f64, az: f64) -> [f64; 2] {
     [ca * ch + sa * sh, ca * sh - sa * ch]
 }
 
-/// Adds one ray's returns to `profile` (linear power per range bin, noise units at R_REF).
-fn trace(world: &World, o: [f64; 2], dir: [f64; 2], hits: &[Hit], weather: &WeatherEffects, profile: &mut [f64]) {
+/// Adds one ray's returns to `profile` (linear power per range bin, noise units at R_REF);
+/// `ground_el` is the elevation gain of the ground per range bin.
+fn trace(
+    world: &World,
+    o: [f64; 2],
+    dir: [f64; 2],
+    hits: &[Hit],
+    weather: &WeatherEffects,
+    ground_el: &[f64],
+    profile: &mut [f64],
+) {
     let bin_of = |d: f64| (d / RANGE_RES_M) as usize;
     let mut trans = 1.0f64;
     let mut next = 0usize;
@@ -184,7 +196,7 @@ fn trace(world: &World, o: [f64; 2], dir: [f64; 2], hits: &[Hit], weather: &Weat
             Ground::Verge => VERGE_SIGMA * tex,
         } * ground_texture(q);
         let grazing = (10.0 / r_mid.max(2.0)).min(2.0);
-        profile[b] += sigma * grazing * elevation_gain(0.0, 0.0, r_mid) * trans;
+        profile[b] += sigma * grazing * ground_el[b] * trans;
         trans *= step_att;
     }
 }
@@ -193,10 +205,11 @@ fn trace(world: &World, o: [f64; 2], dir: [f64; 2], hits: &[Hit], weather: &Weat
 const ANTENNA_HEIGHT_M: f64 = 1.9;
 /// Two-way elevation pattern: a Gaussian main lobe around the horizon of this sigma (degrees)
 /// over a floor (the side lobes and the beam's spill). [fit] with the range law
-/// ([`RANGE_EXP`]) and the azimuth side lobes ([`SIDE_LOBE`]; 2 degrees with the weaker ones) to the real sample's bright pixels per range band
-/// (`radar.bright_5_20m` ... `_70_100m`, docs/SYNTHETIC.md): without it the ground and the low
-/// objects within 20 m of the sensor took the full beam and that band held twice the real
-/// sample's bright pixels, the 40-70 m band half.
+/// ([`RANGE_EXP`]) and the azimuth side lobes ([`SIDE_LOBE`]; 2 degrees with the weaker ones)
+/// to the real sample's bright pixels per range band (`radar.bright_5_20m` ... `_70_100m`,
+/// docs/SYNTHETIC.md): without it the ground and the low objects within 20 m of the sensor took
+/// the full beam and that band held twice the real sample's bright pixels, the 40-70 m band
+/// half.
 const ELEVATION_SIGMA_DEG: f64 = 1.5;
 const ELEVATION_FLOOR: f64 = 0.05;
 
