@@ -132,7 +132,7 @@ pub struct StatisticDef {
 pub const RANGE_BANDS_M: [(f64, f64); 5] = [(0.0, 5.0), (5.0, 20.0), (20.0, 40.0), (40.0, 70.0), (70.0, 100.0)];
 
 /// Every statistic the report measures, in report order.
-pub const STATISTICS: [StatisticDef; 30] = [
+pub const STATISTICS: [StatisticDef; 34] = [
     StatisticDef { name: "radar.grey_mean", description: "mean grey inside the 100 m disc" },
     StatisticDef { name: "radar.grey_p50", description: "median grey (the background level)" },
     StatisticDef { name: "radar.grey_p90", description: "90th percentile grey" },
@@ -153,6 +153,22 @@ pub const STATISTICS: [StatisticDef; 30] = [
     StatisticDef {
         name: "radar.speckle_corr_azimuth_2",
         description: "polar image: the same two azimuths apart (how far the azimuth correlation reaches)",
+    },
+    StatisticDef {
+        name: "radar.peak_drop_azimuth_3",
+        description: "polar image: median grey drop from the brightest local maxima (top 0.5% of cells, 5-90 m) to the cells 3 azimuths either side (the beam's shoulder)",
+    },
+    StatisticDef {
+        name: "radar.peak_drop_azimuth_8",
+        description: "polar image: the same 8 azimuths either side (the side lobes: arcs around strong returns)",
+    },
+    StatisticDef {
+        name: "radar.peak_drop_range_3",
+        description: "polar image: the same 3 range bins either side (the range response's shoulder)",
+    },
+    StatisticDef {
+        name: "radar.peak_drop_range_8",
+        description: "polar image: the same 8 range bins either side (range side lobes: radial streaks)",
     },
     StatisticDef { name: "radar.bright_fraction", description: "fraction of disc pixels at or above bright_grey" },
     StatisticDef {
@@ -393,6 +409,9 @@ struct Accumulator {
     /// one azimuth, two azimuths apart).
     polar_frames: usize,
     corr: [PairSums; 3],
+    /// Grey drops from the polar images' brightest local maxima to the cells `PEAK_OFFSETS`
+    /// away: azimuth 3, azimuth 8, range 3, range 8 (each the mean of both sides).
+    peak_drops: [Vec<f32>; 4],
     kinds: std::collections::BTreeSet<String>,
 }
 
@@ -428,6 +447,12 @@ impl PairSums {
 /// Polar range bins of the speckle correlations: 5-90 m (past the near-range ring, short of
 /// the last bins' roll-off).
 const CORR_BINS: std::ops::Range<usize> = 29..518;
+/// Share of a polar frame's cells (5-90 m) above the peak threshold of the point-response
+/// statistics: the brightest 0.5%.
+const PEAK_SHARE: f64 = 0.005;
+/// Offsets (cells) at which the point-response statistics read the drop from a peak: the main
+/// lobe's shoulder and the side lobes.
+const PEAK_OFFSETS: [usize; 2] = [3, 8];
 /// Side of the local-mean window removed before correlating (cells): structure larger than
 /// this (range profile, extended clutter) is not speckle.
 const CORR_WINDOW: usize = 15;
@@ -512,7 +537,8 @@ impl Accumulator {
 
     /// A polar image (`POLAR_AZIMUTHS` wide, `POLAR_RANGE_BINS` high: row = range bin): the
     /// correlation of each non-bright cell's grey, minus its local mean, with its neighbour one
-    /// range bin further, one azimuth clockwise and two azimuths clockwise.
+    /// range bin further, one azimuth clockwise and two azimuths clockwise; and the point
+    /// response around its peaks ([`Self::peaks`]).
     fn polar(&mut self, img: &[u8], config: &RealismConfig) {
         let w = radiate_io::radar::POLAR_AZIMUTHS as usize;
         let h = radiate_io::radar::POLAR_RANGE_BINS as usize;
@@ -520,6 +546,7 @@ impl Accumulator {
             return;
         }
         self.polar_frames += 1;
+        self.peaks(img, w, h);
         // Integral image for the local means (window clipped at the borders).
         let mut integral = vec![0f64; (w + 1) * (h + 1)];
         for r in 0..h {
@@ -552,6 +579,42 @@ impl Accumulator {
                 }
                 if c + 2 < w && quiet(r, c + 2) {
                     self.corr[2].add(x, hp(r, c + 2));
+                }
+            }
+        }
+    }
+
+    /// The point-response statistics of a polar image (row = range bin): every local maximum
+    /// (no brighter cell among its 8 neighbours) among the frame's brightest [`PEAK_SHARE`] of
+    /// cells at 5-90 m (and above its median), and its grey minus the mean of the two cells `PEAK_OFFSETS` away in
+    /// azimuth (circular) and in range.
+    fn peaks(&mut self, img: &[u8], w: usize, h: usize) {
+        let rows = CORR_BINS.start..CORR_BINS.end.min(h - PEAK_OFFSETS[1]);
+        let mut hist = [0u64; 256];
+        for &g in &img[rows.start * w..rows.end * w] {
+            hist[g as usize] += 1;
+        }
+        // A peak stands above the frame's background too (a flat frame has none).
+        let threshold = quantile_hist(&hist, 1.0 - PEAK_SHARE).max(quantile_hist(&hist, 0.5) + 1.0).min(255.0) as u8;
+        let at = |r: usize, c: isize| img[r * w + c.rem_euclid(w as isize) as usize];
+        for r in rows {
+            for c in 0..w as isize {
+                let v = at(r, c);
+                if v < threshold {
+                    continue;
+                }
+                let local_max = (r - 1..=r + 1).all(|rr| (c - 1..=c + 1).all(|cc| at(rr, cc) <= v));
+                if !local_max {
+                    continue;
+                }
+                for (k, &d) in PEAK_OFFSETS.iter().enumerate() {
+                    let d = d as isize;
+                    let az = (at(r, c - d) as f32 + at(r, c + d) as f32) / 2.0;
+                    let range = (img[(r - d as usize) * w + c as usize] as f32
+                        + img[(r + d as usize) * w + c as usize] as f32)
+                        / 2.0;
+                    self.peak_drops[k].push(v as f32 - az);
+                    self.peak_drops[2 + k].push(v as f32 - range);
                 }
             }
         }
@@ -606,6 +669,18 @@ impl Accumulator {
             put("radar.speckle_corr_range", self.corr[0].correlation());
             put("radar.speckle_corr_azimuth", self.corr[1].correlation());
             put("radar.speckle_corr_azimuth_2", self.corr[2].correlation());
+        }
+        let peak_names = [
+            "radar.peak_drop_azimuth_3",
+            "radar.peak_drop_azimuth_8",
+            "radar.peak_drop_range_3",
+            "radar.peak_drop_range_8",
+        ];
+        for (drops, name) in self.peak_drops.iter_mut().zip(peak_names) {
+            if !drops.is_empty() {
+                drops.sort_unstable_by(f32::total_cmp);
+                put(name, drops[drops.len() / 2] as f64);
+            }
         }
         put("radar.bright_fraction", self.bright / n_disc as f64);
         if self.bright > 0.0 {
@@ -858,6 +933,38 @@ mod tests {
         assert_eq!(acc.corr[0].n, 0.0);
         acc.polar(&[10u8; 16], &RealismConfig::default());
         assert_eq!(acc.polar_frames, 1);
+    }
+
+    #[test]
+    fn point_response_of_built_peaks() {
+        // Crosses on a flat background of 20: a peak of 200 falling along the azimuth to 150 at
+        // 3 columns and 60 at 8, along the range to 170 at 3 bins and 30 at 8; one wraps around
+        // azimuth 0.
+        let (w, h) = (radiate_io::radar::POLAR_AZIMUTHS as usize, radiate_io::radar::POLAR_RANGE_BINS as usize);
+        let az = [200u8, 190, 170, 150, 130, 110, 90, 75, 60];
+        let range = [200u8, 195, 185, 170, 140, 110, 80, 50, 30];
+        let mut img = vec![20u8; w * h];
+        let centres = [(60usize, 1usize), (100, 50), (200, 150), (300, 250), (400, 350), (480, 398)];
+        for &(r, c) in &centres {
+            for d in 0..9 {
+                img[r * w + (c + d) % w] = az[d];
+                img[r * w + (c + w - d) % w] = az[d];
+                img[(r + d) * w + c] = range[d];
+                img[(r - d) * w + c] = range[d];
+            }
+        }
+        let mut acc = Accumulator::new();
+        acc.polar(&img, &RealismConfig::default());
+        assert!(acc.peak_drops.iter().all(|d| d.len() == centres.len()), "one peak per cross");
+        let m = acc.finish(vec![]);
+        assert_eq!(m.values["radar.peak_drop_azimuth_3"], 50.0);
+        assert_eq!(m.values["radar.peak_drop_azimuth_8"], 140.0);
+        assert_eq!(m.values["radar.peak_drop_range_3"], 30.0);
+        assert_eq!(m.values["radar.peak_drop_range_8"], 170.0);
+        // A flat frame has no peaks.
+        let mut acc = Accumulator::new();
+        acc.polar(&vec![20u8; w * h], &RealismConfig::default());
+        assert!(acc.peak_drops.iter().all(Vec::is_empty));
     }
 
     #[test]
