@@ -28,17 +28,21 @@ const R_REF: f64 = 20.0;
 /// the far-range mean grey alone, before the elevation pattern) left the 40-70 m band with half
 /// the real sample's bright pixels.
 const RANGE_EXP: f64 = 0.0;
-/// Main-lobe Gaussian sigma in columns: 1.8 degrees two-way beam width (CTS350-X datasheet
-/// horizontal beamwidth 1.8 deg) = 2 columns FWHM, sigma = 2 / 2.355.
-const MAIN_LOBE_SIGMA: f64 = 0.85;
-/// Side-lobe level at 3 columns off the beam axis, falling as 1/k^1.2 to 25 columns: 0.1
-/// (-15 dB at 3 columns, -25 dB at 25; 0.01 until session 23). [fit] as the sensor's whole
-/// azimuth spread beyond the main lobe (antenna side lobes, the turn during each azimuth's
-/// chirps, the Cartesian resampling), to the real sample's azimuth correlation two columns
-/// apart (`radar.speckle_corr_azimuth_2`: 0.07 synthetic against 0.17 real at 0.01), its
-/// arcs around strong returns (`radar.linear_fraction` 0.75 -> 1.08 of the real) and the
-/// surround of its vehicles (`radar.object_contrast` 1.39 -> 1.22 of the real).
-const SIDE_LOBE: f64 = 0.1;
+/// Main-lobe Gaussian sigma of the two-way power pattern, in columns (0.9 degrees each): the
+/// CTS350-X datasheet's horizontal beamwidth of 1.8 degrees is the one-way -3 dB width, so the
+/// two-way pattern is 1.8 / sqrt(2) = 1.27 degrees = 1.41 columns FWHM, sigma = 1.41 / 2.355.
+/// The real sample's point response agrees: a peak's grey drops by 55 three azimuths away
+/// (`radar.peak_drop_azimuth_3`; 51 with this sigma, 33 with 0.85, the two-way reading of 1.8
+/// degrees used until session 24).
+const MAIN_LOBE_SIGMA: f64 = 0.6;
+/// Side-lobe level at 3 columns off the beam axis, falling as 1/k^1.2 to 25 columns: 0.001
+/// (-35 dB at 3 columns). A two-way pattern squares the one-way side lobes of the antenna
+/// (-20 to -30 dB for a slotted waveguide), so they lie far below the main lobe: the real
+/// sample's peaks fall to the background 8 azimuths away (`radar.peak_drop_azimuth_8`: 80 real,
+/// 80 synthetic at 0.001, 52 at 0.1). Session 23 had fitted 0.1 (-15 dB) to the background's
+/// azimuth correlation, which drew bright bars of +-25 columns through every strong return; that
+/// correlation belongs to the receiver's noise ([`NOISE_AZIMUTH`]).
+const SIDE_LOBE: f64 = 0.001;
 /// Half width of the azimuth kernel (columns).
 const KERNEL_HALF: usize = 25;
 /// Objects lower than this (m) shadow only part of the beam (antenna height ~1.9 m).
@@ -205,8 +209,8 @@ fn trace(
 const ANTENNA_HEIGHT_M: f64 = 1.9;
 /// Two-way elevation pattern: a Gaussian main lobe around the horizon of this sigma (degrees)
 /// over a floor (the side lobes and the beam's spill). [fit] with the range law
-/// ([`RANGE_EXP`]) and the azimuth side lobes ([`SIDE_LOBE`]; 2 degrees with the weaker ones)
-/// to the real sample's bright pixels per range band (`radar.bright_5_20m` ... `_70_100m`,
+/// ([`RANGE_EXP`]) in session 23 (2 degrees with the weaker side lobes of then), kept with the
+/// beam of session 24, to the real sample's bright pixels per range band (`radar.bright_5_20m` ... `_70_100m`,
 /// docs/SYNTHETIC.md): without it the ground and the low objects within 20 m of the sensor took
 /// the full beam and that band held twice the real sample's bright pixels, the 40-70 m band
 /// half.
@@ -258,13 +262,15 @@ const RANGE_SIGMA_BINS: f64 = 1.05;
 /// Half width of the range kernel (bins).
 const RANGE_HALF: usize = 4;
 
-/// Receiver noise across neighbouring azimuths, as an amplitude kernel over -1..=1 columns (before
+/// Receiver noise across neighbouring azimuths, as an amplitude kernel over -2..=2 columns (before
 /// unit-energy scaling). White noise per azimuth would not correlate neighbouring columns at
 /// all, but the real sample's far background (90-100 m, where the scene's return is under the
-/// noise floor) correlates 0.19 between neighbouring azimuths in log grey (0.33 over 5-90 m): the sensor's own
-/// azimuth processing. [0.3, 1, 0.3] reproduces both (`radar.speckle_corr_azimuth` of
-/// `radfuse synth-report`, docs/SYNTHETIC.md).
-const NOISE_AZIMUTH: [f64; 3] = [0.3, 1.0, 0.3];
+/// noise floor) correlates 0.19 between neighbouring azimuths in log grey (0.32 over 5-90 m,
+/// and still 0.16 two azimuths apart): the sensor's own azimuth processing. [fit]
+/// [0.25, 0.3, 1, 0.3, 0.25] reproduces both lags with the session-24 beam
+/// (`radar.speckle_corr_azimuth` 0.32 / 0.32, `radar.speckle_corr_azimuth_2` 0.16 / 0.16, real /
+/// synthetic, docs/SYNTHETIC.md); [0.3, 1, 0.3] gave 0.05 at lag 2.
+const NOISE_AZIMUTH: [f64; 5] = [0.25, 0.3, 1.0, 0.3, 0.25];
 
 /// A power pattern as the amplitude kernel that produces it: `sqrt(w)`, scaled to unit energy
 /// (`sum h^2 = 1`), so that mean power is kept while neighbouring cells' speckle is correlated.
