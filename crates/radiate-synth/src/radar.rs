@@ -259,8 +259,16 @@ fn ground_texture(q: [f64; 2]) -> f64 {
 /// reproduces the real sample's correlation of neighbouring range bins (`radar.speckle_corr_range`
 /// of `radfuse synth-report`: 0.74 at one bin, 0.42 at two), docs/SYNTHETIC.md.
 const RANGE_SIGMA_BINS: f64 = 1.05;
-/// Half width of the range kernel (bins).
-const RANGE_HALF: usize = 4;
+/// The range skirt of a return: a flat -22 dB (0.006 of the peak power) from 3 to
+/// [`RANGE_HALF`] bins either side, the radial streaks real images show around strong returns
+/// (the close-in phase noise of the FMCW chirp and the range window's side lobes spread a
+/// return's power along the range; Stove, "Linear FMCW radar techniques", IEE Proc. F 1992, on
+/// phase noise around strong returns). [fit] to the real sample's point response along the range
+/// (`radar.peak_drop_range_8`: a real peak has lost 58.5 grey 8 bins away, 78.5 synthetic without
+/// the skirt, 61 with it; `radar.peak_drop_range_3` 36.5 / 35 / 32.5), docs/SYNTHETIC.md.
+const RANGE_SIDE_LOBE: f64 = 0.006;
+/// Half width of the range kernel (bins): 12 (2.1 m), the reach of the skirt (4 before it).
+const RANGE_HALF: usize = 12;
 
 /// Receiver noise across neighbouring azimuths, as an amplitude kernel over -2..=2 columns (before
 /// unit-energy scaling). White noise per azimuth would not correlate neighbouring columns at
@@ -279,12 +287,14 @@ fn amplitude_kernel(power: &[f64]) -> Vec<f64> {
     power.iter().map(|w| (w / sum).sqrt()).collect()
 }
 
-/// The range point response as a power pattern over `-RANGE_HALF..=RANGE_HALF` bins.
+/// The range point response as a power pattern over `-RANGE_HALF..=RANGE_HALF` bins: the main
+/// lobe ([`RANGE_SIGMA_BINS`]) and the skirt ([`RANGE_SIDE_LOBE`]).
 fn range_kernel() -> Vec<f64> {
     (0..=2 * RANGE_HALF)
         .map(|i| {
             let k = i as f64 - RANGE_HALF as f64;
-            (-0.5 * (k / RANGE_SIGMA_BINS).powi(2)).exp()
+            let skirt = if k.abs() >= 3.0 { RANGE_SIDE_LOBE } else { 0.0 };
+            (-0.5 * (k / RANGE_SIGMA_BINS).powi(2)).exp() + skirt
         })
         .collect()
 }
