@@ -72,6 +72,7 @@ pub(crate) fn render_polar(
     let mut power = vec![0f64; RANGE_BINS * AZIMUTHS];
     let mut solids: Vec<Solid> = Vec::with_capacity(statics.len() + movers.len() * 4);
     let mut hits: Vec<Hit> = Vec::new();
+    let mut ghost_hits: Vec<Hit> = Vec::new();
     let mut profile = vec![0f64; RANGE_BINS];
     let gain: Vec<f64> =
         (0..RANGE_BINS).map(|b| (R_REF / ((b as f64 + 0.5) * RANGE_RES_M).max(4.0)).powf(RANGE_EXP)).collect();
@@ -93,6 +94,7 @@ pub(crate) fn render_polar(
             let dir = world_dir(heading, az);
             scene::cast(o, dir, reach, &solids, &mut hits);
             trace(world, o, dir, &hits, weather, &ground_el, &mut profile);
+            ghosts(&world.domain, o, dir, &hits, &solids, &mut ghost_hits, &mut profile);
         }
         for (b, p) in profile.iter().enumerate() {
             power[b * AZIMUTHS + col] = p / SUB_RAYS as f64 * gain[b];
@@ -202,6 +204,90 @@ fn trace(
         let grazing = (10.0 / r_mid.max(2.0)).min(2.0);
         profile[b] += sigma * grazing * ground_el[b] * trans;
         trans *= step_att;
+    }
+}
+
+/// Two-way power of a multipath ghost relative to the direct return of the same object: the
+/// path sensor -> facade -> object -> facade -> sensor reflects twice off the facade
+/// (|reflection coefficient| 0.3-0.5 for concrete, brick and plaster at millimetre waves:
+/// Langen, Lober and Herzig, "Reflection and transmission behaviour of building materials at
+/// 60 GHz", IEEE PIMRC 1994): 0.02 = 0.14 per bounce, -17 dB, the middle of that range. The top
+/// of it (0.25 per bounce, 0.06) left the 70-100 m band with 1.66x the real sample's bright
+/// pixels (`radar.bright_70_100m`; 1.37 without ghosts, 1.47 at 0.02), docs/SYNTHETIC.md.
+const GHOST_GAIN: f64 = 0.02;
+
+/// Multipath ghosts: where the beam ends on a building or a wall that stands in it, the facade
+/// mirrors it. What the mirrored ray meets shows up behind the facade, at the length of the
+/// whole path (the mirror image of the object, the classic ghost behind a wall; Kamann et al.,
+/// "Automotive radar multipath propagation in uncertain environments", IEEE ITSC 2018), dimmed
+/// by [`GHOST_GAIN`] and by whatever the direct ray passed through on its way to the facade.
+/// Surfaces and volumes are mirrored (vehicles, poles, foliage, other facades); the ground and
+/// the single-bounce paths (object -> facade -> sensor, at the mean of the two lengths) are not.
+fn ghosts(
+    domain: &scene::Domain,
+    o: [f64; 2],
+    dir: [f64; 2],
+    hits: &[Hit],
+    solids: &[Solid],
+    scratch: &mut Vec<Hit>,
+    profile: &mut [f64],
+) {
+    let reach = RANGE_BINS as f64 * RANGE_RES_M;
+    let mut trans = 1.0f64;
+    for h in hits {
+        let props = h.material.props();
+        let mirror = matches!(h.material, Material::Building | Material::Wall) && h.z1 > ANTENNA_HEIGHT_M;
+        if !mirror {
+            let low = h.z1 < LOW_OBJECT_M;
+            trans *= if low { props.radar_transmit.max(0.6) } else { props.radar_transmit };
+            if props.radar_volume > 0.0 {
+                trans *= (-props.radar_extinction * (h.d_out - h.d_in)).exp();
+            }
+            if trans < 1e-3 {
+                return;
+            }
+            continue;
+        }
+        let left = reach - h.d_in;
+        if left <= 1.0 {
+            return;
+        }
+        let p = [o[0] + dir[0] * h.d_in, o[1] + dir[1] * h.d_in];
+        let n = solids[h.solid].normal_at(p);
+        let dn = dir[0] * n[0] + dir[1] * n[1];
+        if dn >= 0.0 {
+            return;
+        }
+        let r = [dir[0] - 2.0 * dn * n[0], dir[1] - 2.0 * dn * n[1]];
+        scene::cast([p[0] + r[0] * 0.05, p[1] + r[1] * 0.05], r, left, solids, scratch);
+        let mut t = trans * GHOST_GAIN;
+        for g in scratch.iter().filter(|g| g.solid != h.solid) {
+            let d = h.d_in + g.d_in;
+            let b = (d / RANGE_RES_M) as usize;
+            if b >= RANGE_BINS {
+                break;
+            }
+            let gp = g.material.props();
+            let c = g.cos_in;
+            let reflect = g.reflect * domain.reflectivity[g.material.index()];
+            let depth = g.d_out - g.d_in;
+            let volume = if gp.radar_volume <= 0.0 {
+                0.0
+            } else if gp.radar_extinction > 0.0 {
+                gp.radar_volume * (1.0 - (-gp.radar_extinction * depth).exp()) / gp.radar_extinction
+            } else {
+                gp.radar_volume * depth
+            };
+            let ret = elevation_gain(g.z0, g.z1, d)
+                * reflect
+                * (gp.radar_facing * c.powi(gp.facing_exp) + gp.radar_diffuse * c + volume);
+            profile[b] += ret * t;
+            t *= if g.z1 < LOW_OBJECT_M { gp.radar_transmit.max(0.6) } else { gp.radar_transmit };
+            if t < 1e-3 * GHOST_GAIN {
+                break;
+            }
+        }
+        return;
     }
 }
 
@@ -575,6 +661,69 @@ mod tests {
         let slow = resample_direct(&polar);
         let worst = fast.iter().zip(&slow).map(|(a, b)| (*a as i32 - *b as i32).abs()).max().unwrap();
         assert!(worst <= 1, "LUT and direct resampling differ by {worst} grey levels");
+    }
+
+    #[test]
+    fn a_facade_mirrors_what_stands_in_front_of_it() {
+        // The ray runs along +x into a facade 20 m away (face at x = 19.9); a pole of radius
+        // 0.1 m stands at x = 12 on the way. The mirrored ray runs back along -x and meets the
+        // pole again 7.8 m from the face: a ghost at 19.9 + 7.8 = 27.7 m, behind the facade.
+        use crate::scene::{Shape, Solid};
+        let facade = Solid::new(
+            Shape::Rect { c: [20.0, 0.0], yaw: 0.0, half_len: 0.1, half_wid: 10.0 },
+            0.0,
+            8.0,
+            Material::Building,
+            1.0,
+        );
+        let pole = Solid::new(Shape::Disc { c: [12.0, 0.0], r: 0.1 }, 0.0, 4.0, Material::Pole, 1.0);
+        let solids = [facade, pole];
+        let (o, dir) = ([0.0, 0.0], [1.0, 0.0]);
+        let mut hits = Vec::new();
+        scene::cast(o, dir, 100.0, &solids, &mut hits);
+        let mut scratch = Vec::new();
+        let mut profile = vec![0.0; RANGE_BINS];
+        ghosts(&scene::Domain::neutral(), o, dir, &hits, &solids, &mut scratch, &mut profile);
+        let lit: Vec<usize> = (0..RANGE_BINS).filter(|&b| profile[b] > 0.0).collect();
+        assert_eq!(lit, vec![(27.7 / RANGE_RES_M) as usize], "one ghost bin");
+        // Its power: the pole's direct return (facing 5200, cos 1, elevation gain at 27.7 m)
+        // times the ghost gain and the pole's transmission on the way in.
+        let direct = elevation_gain(0.0, 4.0, 27.7) * Material::Pole.props().radar_facing;
+        let expected = direct * GHOST_GAIN * Material::Pole.props().radar_transmit;
+        assert!((profile[lit[0]] - expected).abs() < 1e-6 * expected, "{} vs {expected}", profile[lit[0]]);
+        // A garden wall below the antenna mirrors nothing.
+        let low = Solid::new(
+            Shape::Rect { c: [20.0, 0.0], yaw: 0.0, half_len: 0.1, half_wid: 10.0 },
+            0.0,
+            1.2,
+            Material::Wall,
+            1.0,
+        );
+        let solids = [low, pole];
+        scene::cast(o, dir, 100.0, &solids, &mut hits);
+        let mut profile = vec![0.0; RANGE_BINS];
+        ghosts(&scene::Domain::neutral(), o, dir, &hits, &solids, &mut scratch, &mut profile);
+        assert!(profile.iter().all(|&p| p == 0.0));
+    }
+
+    #[test]
+    fn box_and_disc_normals_point_out_of_the_face_hit() {
+        use crate::scene::{Shape, Solid};
+        let b = Solid::new(
+            Shape::Rect { c: [0.0, 0.0], yaw: std::f64::consts::FRAC_PI_2, half_len: 2.0, half_wid: 1.0 },
+            0.0,
+            2.0,
+            Material::Vehicle,
+            1.0,
+        );
+        // Heading north: the long axis runs along y, the face at x = -1 looks west.
+        let n = b.normal_at([-1.0, 0.3]);
+        assert!((n[0] + 1.0).abs() < 1e-12 && n[1].abs() < 1e-12, "{n:?}");
+        let n = b.normal_at([0.2, 2.0]);
+        assert!(n[0].abs() < 1e-12 && (n[1] - 1.0).abs() < 1e-12, "{n:?}");
+        let d = Solid::new(Shape::Disc { c: [1.0, 1.0], r: 2.0 }, 0.0, 2.0, Material::Vegetation, 1.0);
+        let n = d.normal_at([1.0, -1.0]);
+        assert!(n[0].abs() < 1e-12 && (n[1] + 1.0).abs() < 1e-12, "{n:?}");
     }
 
     #[test]

@@ -94,6 +94,34 @@ impl Solid {
     }
 }
 
+impl Solid {
+    /// Outward unit normal of the face nearest the point `p` on (or near) the footprint's
+    /// boundary: the box face whose side `p` lies beyond the most (relative to the half sizes),
+    /// the radius through `p` for a disc.
+    pub(crate) fn normal_at(&self, p: [f64; 2]) -> [f64; 2] {
+        match self.shape {
+            Shape::Rect { c, yaw, half_len, half_wid } => {
+                let (s, co) = yaw.sin_cos();
+                let rel = [p[0] - c[0], p[1] - c[1]];
+                let u = rel[0] * co + rel[1] * s;
+                let v = -rel[0] * s + rel[1] * co;
+                if u.abs() / half_len.max(1e-9) >= v.abs() / half_wid.max(1e-9) {
+                    let sign = u.signum();
+                    [co * sign, s * sign]
+                } else {
+                    let sign = v.signum();
+                    [-s * sign, co * sign]
+                }
+            }
+            Shape::Disc { c, .. } => {
+                let rel = [p[0] - c[0], p[1] - c[1]];
+                let n = rel[0].hypot(rel[1]).max(1e-12);
+                [rel[0] / n, rel[1] / n]
+            }
+        }
+    }
+}
+
 /// One crossing of a ray with a solid.
 #[derive(Debug, Clone, Copy)]
 pub(crate) struct Hit {
@@ -104,12 +132,14 @@ pub(crate) struct Hit {
     pub z1: f64,
     pub material: Material,
     pub reflect: f64,
+    /// Index of the solid in the slice cast against.
+    pub solid: usize,
 }
 
 /// Every crossing of the ray `o + t dir` with `solids`, sorted by entry distance, into `out`.
 pub(crate) fn cast(o: [f64; 2], dir: [f64; 2], max_d: f64, solids: &[Solid], out: &mut Vec<Hit>) {
     out.clear();
-    for solid in solids {
+    for (index, solid) in solids.iter().enumerate() {
         let (c, r) = solid.bound();
         let rel = [c[0] - o[0], c[1] - o[1]];
         let along = rel[0] * dir[0] + rel[1] * dir[1];
@@ -130,6 +160,7 @@ pub(crate) fn cast(o: [f64; 2], dir: [f64; 2], max_d: f64, solids: &[Solid], out
                     z1: solid.z1,
                     material: solid.material,
                     reflect: solid.reflect,
+                    solid: index,
                 });
             }
         }
