@@ -159,15 +159,8 @@ fn trace(
                     }
                 }
             }
-            // The antenna sits ~1.9 m up: it sees over low objects (cars, garden walls,
-            // hedges), which then shadow only part of the beam.
-            let low = h.z1 < LOW_OBJECT_M;
-            let transmit = if low { props.radar_transmit.max(0.6) } else { props.radar_transmit };
-            let extinction = if low && h.material == Material::Vegetation {
-                props.radar_extinction * 0.3
-            } else {
-                props.radar_extinction
-            };
+            // What the object lets through (low objects shadow only part of the beam).
+            let (transmit, extinction) = passage(h);
             if props.radar_volume > 0.0 {
                 volumes.push((h.d_out, props.radar_volume * reflect * g_el, extinction, transmit));
             } else {
@@ -235,14 +228,9 @@ fn ghosts(
     let reach = RANGE_BINS as f64 * RANGE_RES_M;
     let mut trans = 1.0f64;
     for h in hits {
-        let props = h.material.props();
         let mirror = matches!(h.material, Material::Building | Material::Wall) && h.z1 > ANTENNA_HEIGHT_M;
         if !mirror {
-            let low = h.z1 < LOW_OBJECT_M;
-            trans *= if low { props.radar_transmit.max(0.6) } else { props.radar_transmit };
-            if props.radar_volume > 0.0 {
-                trans *= (-props.radar_extinction * (h.d_out - h.d_in)).exp();
-            }
+            trans *= crossing(h);
             if trans < 1e-3 {
                 return;
             }
@@ -282,13 +270,32 @@ fn ghosts(
                 * reflect
                 * (gp.radar_facing * c.powi(gp.facing_exp) + gp.radar_diffuse * c + volume);
             profile[b] += ret * t;
-            t *= if g.z1 < LOW_OBJECT_M { gp.radar_transmit.max(0.6) } else { gp.radar_transmit };
+            t *= crossing(g);
             if t < 1e-3 * GHOST_GAIN {
                 break;
             }
         }
         return;
     }
+}
+
+/// What an object lets through: the power transmission at its far side and the extinction per
+/// metre inside it (volumes). The antenna sits ~1.9 m up and sees over low objects (cars, garden
+/// walls, hedges), which then shadow only part of the beam.
+fn passage(h: &Hit) -> (f64, f64) {
+    let props = h.material.props();
+    let low = h.z1 < LOW_OBJECT_M;
+    let transmit = if low { props.radar_transmit.max(0.6) } else { props.radar_transmit };
+    let extinction =
+        if low && h.material == Material::Vegetation { props.radar_extinction * 0.3 } else { props.radar_extinction };
+    (transmit, extinction)
+}
+
+/// The power left after crossing the whole of an object ([`passage`]; the extinction over its
+/// depth for volumes).
+fn crossing(h: &Hit) -> f64 {
+    let (transmit, extinction) = passage(h);
+    if h.material.props().radar_volume > 0.0 { transmit * (-extinction * (h.d_out - h.d_in)).exp() } else { transmit }
 }
 
 /// Height of the antenna above the road (m; the sensor on the car's roof).
