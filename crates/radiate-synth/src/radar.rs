@@ -672,25 +672,23 @@ mod tests {
 
     #[test]
     fn a_facade_mirrors_what_stands_in_front_of_it() {
-        // The ray runs along +x into a facade 20 m away (face at x = 19.9); a pole of radius
+        // The ray runs along +x into a panel 20 m away (face at x = 19.9); a pole of radius
         // 0.1 m stands at x = 12 on the way. The mirrored ray runs back along -x and meets the
         // pole again 7.8 m from the face: a ghost at 19.9 + 7.8 = 27.7 m, behind the facade.
         use crate::scene::{Shape, Solid};
-        let facade = Solid::new(
-            Shape::Rect { c: [20.0, 0.0], yaw: 0.0, half_len: 0.1, half_wid: 10.0 },
-            0.0,
-            8.0,
-            Material::Building,
-            1.0,
-        );
         let pole = Solid::new(Shape::Disc { c: [12.0, 0.0], r: 0.1 }, 0.0, 4.0, Material::Pole, 1.0);
-        let solids = [facade, pole];
-        let (o, dir) = ([0.0, 0.0], [1.0, 0.0]);
-        let mut hits = Vec::new();
-        scene::cast(o, dir, 100.0, &solids, &mut hits);
-        let mut scratch = Vec::new();
-        let mut profile = vec![0.0; RANGE_BINS];
-        ghosts(&scene::Domain::neutral(), o, dir, &hits, &solids, &mut scratch, &mut profile);
+        // The ghost profile of the ray with a panel of this height and material behind the pole.
+        let ghost_profile = |z1: f64, material: Material| {
+            let panel = Shape::Rect { c: [20.0, 0.0], yaw: 0.0, half_len: 0.1, half_wid: 10.0 };
+            let solids = [Solid::new(panel, 0.0, z1, material, 1.0), pole];
+            let (o, dir) = ([0.0, 0.0], [1.0, 0.0]);
+            let (mut hits, mut scratch) = (Vec::new(), Vec::new());
+            scene::cast(o, dir, 100.0, &solids, &mut hits);
+            let mut profile = vec![0.0; RANGE_BINS];
+            ghosts(&scene::Domain::neutral(), o, dir, &hits, &solids, &mut scratch, &mut profile);
+            profile
+        };
+        let profile = ghost_profile(8.0, Material::Building);
         let lit: Vec<usize> = (0..RANGE_BINS).filter(|&b| profile[b] > 0.0).collect();
         assert_eq!(lit, vec![(27.7 / RANGE_RES_M) as usize], "one ghost bin");
         // Its power: the pole's direct return (facing 5200, cos 1, elevation gain at 27.7 m)
@@ -699,38 +697,7 @@ mod tests {
         let expected = direct * GHOST_GAIN * Material::Pole.props().radar_transmit;
         assert!((profile[lit[0]] - expected).abs() < 1e-6 * expected, "{} vs {expected}", profile[lit[0]]);
         // A garden wall below the antenna mirrors nothing.
-        let low = Solid::new(
-            Shape::Rect { c: [20.0, 0.0], yaw: 0.0, half_len: 0.1, half_wid: 10.0 },
-            0.0,
-            1.2,
-            Material::Wall,
-            1.0,
-        );
-        let solids = [low, pole];
-        scene::cast(o, dir, 100.0, &solids, &mut hits);
-        let mut profile = vec![0.0; RANGE_BINS];
-        ghosts(&scene::Domain::neutral(), o, dir, &hits, &solids, &mut scratch, &mut profile);
-        assert!(profile.iter().all(|&p| p == 0.0));
-    }
-
-    #[test]
-    fn box_and_disc_normals_point_out_of_the_face_hit() {
-        use crate::scene::{Shape, Solid};
-        let b = Solid::new(
-            Shape::Rect { c: [0.0, 0.0], yaw: std::f64::consts::FRAC_PI_2, half_len: 2.0, half_wid: 1.0 },
-            0.0,
-            2.0,
-            Material::Vehicle,
-            1.0,
-        );
-        // Heading north: the long axis runs along y, the face at x = -1 looks west.
-        let n = b.normal_at([-1.0, 0.3]);
-        assert!((n[0] + 1.0).abs() < 1e-12 && n[1].abs() < 1e-12, "{n:?}");
-        let n = b.normal_at([0.2, 2.0]);
-        assert!(n[0].abs() < 1e-12 && (n[1] - 1.0).abs() < 1e-12, "{n:?}");
-        let d = Solid::new(Shape::Disc { c: [1.0, 1.0], r: 2.0 }, 0.0, 2.0, Material::Vegetation, 1.0);
-        let n = d.normal_at([1.0, -1.0]);
-        assert!(n[0].abs() < 1e-12 && (n[1] + 1.0).abs() < 1e-12, "{n:?}");
+        assert!(ghost_profile(1.2, Material::Wall).iter().all(|&p| p == 0.0));
     }
 
     #[test]

@@ -18,6 +18,25 @@ fn rect_intersection_face_on() {
 }
 
 #[test]
+fn box_and_disc_normals_point_out_of_the_face_hit() {
+    let b = Solid::new(
+        Shape::Rect { c: [0.0, 0.0], yaw: std::f64::consts::FRAC_PI_2, half_len: 2.0, half_wid: 1.0 },
+        0.0,
+        2.0,
+        Material::Vehicle,
+        1.0,
+    );
+    // Heading north: the long axis runs along y, the face at x = -1 looks west.
+    let n = b.normal_at([-1.0, 0.3]);
+    assert!((n[0] + 1.0).abs() < 1e-12 && n[1].abs() < 1e-12, "{n:?}");
+    let n = b.normal_at([0.2, 2.0]);
+    assert!(n[0].abs() < 1e-12 && (n[1] - 1.0).abs() < 1e-12, "{n:?}");
+    let d = Solid::new(Shape::Disc { c: [1.0, 1.0], r: 2.0 }, 0.0, 2.0, Material::Vegetation, 1.0);
+    let n = d.normal_at([1.0, -1.0]);
+    assert!(n[0].abs() < 1e-12 && (n[1] + 1.0).abs() < 1e-12, "{n:?}");
+}
+
+#[test]
 fn disc_intersection() {
     let s = Solid::new(Shape::Disc { c: [0.0, 5.0], r: 1.0 }, 0.0, 1.0, Material::Pole, 1.0);
     let (d_in, d_out, cos_in) = s.intersect([0.0, 0.0], [0.0, 1.0]).unwrap();
