@@ -5,6 +5,11 @@
 //! offset))` for every feature-map location, row-major over `(y, x)`, so anchor
 //! `(y * W + x) * A + k` is cell anchor `k` at location `(y, x)`. This is the order of the RPN
 //! head's outputs after `(B, A, H, W) -> (B, H, W, A)`.
+//!
+//! With `centres_per_side = n > 1` (radfuse's extension; detectron2 has one centre per
+//! location) every location holds `n x n` copies of the cell anchors, centred at
+//! `stride (x + offset + (j + 0.5) / n - 0.5)` for `j` in `0..n` along each axis: `A` counts them
+//! all, sub-centre outermost (row-major over `(j_y, j_x)`), then the cell anchors' order.
 
 use serde::{Deserialize, Serialize};
 
@@ -29,6 +34,16 @@ pub struct AnchorConfig {
     /// Anchor centre offset in strides (detectron2 `ANCHOR_GENERATOR.OFFSET` = 0.0).
     #[serde(default)]
     pub offset: f32,
+    /// Anchor centres per feature-map cell along each axis (`n x n` per location; 1 =
+    /// detectron2). A stride-16 map puts a centre up to 8 px from a box's, and for RADIATE's
+    /// ~15 x 30 px cars that alone caps the best anchor's rotated IoU near 0.3; two per side
+    /// halve that distance. docs/FUSION_NET.md.
+    #[serde(default = "default_centres_per_side")]
+    pub centres_per_side: usize,
+}
+
+fn default_centres_per_side() -> usize {
+    1
 }
 
 fn default_sizes() -> Vec<f32> {
@@ -43,19 +58,39 @@ fn default_angles() -> Vec<f32> {
 
 impl Default for AnchorConfig {
     fn default() -> Self {
-        Self { sizes: default_sizes(), aspect_ratios: default_ratios(), angles: default_angles(), offset: 0.0 }
+        Self {
+            sizes: default_sizes(),
+            aspect_ratios: default_ratios(),
+            angles: default_angles(),
+            offset: 0.0,
+            centres_per_side: default_centres_per_side(),
+        }
     }
 }
 
 impl AnchorConfig {
-    /// Anchors per location, `A = sizes x ratios x angles`.
+    /// Anchors per location, `A = centres_per_side^2 x sizes x ratios x angles`.
     pub fn num_anchors(&self) -> usize {
+        self.centres_per_side * self.centres_per_side * self.num_shapes()
+    }
+
+    /// Anchor shapes per centre, `sizes x ratios x angles`.
+    pub fn num_shapes(&self) -> usize {
         self.sizes.len() * self.aspect_ratios.len() * self.angles.len()
     }
 
-    /// The `A` cell anchors centred at the origin, size outermost, angle innermost.
+    /// The anchor centres of one location in strides from its nominal centre, row-major
+    /// (`(0, 0)` alone when `centres_per_side` is 1).
+    pub fn sub_centres(&self) -> Vec<(f32, f32)> {
+        let n = self.centres_per_side;
+        let at = |j: usize| (j as f32 + 0.5) / n as f32 - 0.5;
+        (0..n).flat_map(|jy| (0..n).map(move |jx| (at(jx), at(jy)))).collect()
+    }
+
+    /// The cell anchor shapes centred at the origin, size outermost, angle innermost (one
+    /// centre's; [`AnchorGrid`] repeats them at every sub-centre).
     pub fn cell_anchors(&self) -> Vec<Obb> {
-        let mut out = Vec::with_capacity(self.num_anchors());
+        let mut out = Vec::with_capacity(self.num_shapes());
         for &size in &self.sizes {
             let area = size * size;
             for &ratio in &self.aspect_ratios {
@@ -71,8 +106,11 @@ impl AnchorConfig {
 
     /// Checks that the lists are non-empty and the values positive and finite.
     pub fn validate(&self) -> Result<(), String> {
-        if self.num_anchors() == 0 {
+        if self.num_shapes() == 0 {
             return Err("anchors: sizes, aspect_ratios and angles must all be non-empty".into());
+        }
+        if !(1..=4).contains(&self.centres_per_side) {
+            return Err(format!("anchors: centres_per_side must be 1 to 4, found {}", self.centres_per_side));
         }
         if self.sizes.iter().chain(&self.aspect_ratios).any(|v| !(v.is_finite() && *v > 0.0)) {
             return Err(format!(
@@ -110,16 +148,23 @@ impl AnchorGrid {
     /// Lays `cfg`'s cell anchors on an `(height, width)` map of stride `stride`.
     pub fn new(cfg: &AnchorConfig, height: usize, width: usize, stride: f32) -> Self {
         let cell = cfg.cell_anchors();
-        let mut anchors = Vec::with_capacity(height * width * cell.len());
+        let subs = cfg.sub_centres();
+        let per_location = cell.len() * subs.len();
+        let mut anchors = Vec::with_capacity(height * width * per_location);
         for y in 0..height {
-            let cy = stride * (y as f32 + cfg.offset);
             for x in 0..width {
-                let cx = stride * (x as f32 + cfg.offset);
-                anchors.extend(cell.iter().map(|a| Obb::new(cx, cy, a.w, a.h, a.angle)));
+                for &(sx, sy) in &subs {
+                    let cx = stride * (x as f32 + cfg.offset + sx);
+                    let cy = stride * (y as f32 + cfg.offset + sy);
+                    anchors.extend(cell.iter().map(|a| Obb::new(cx, cy, a.w, a.h, a.angle)));
+                }
             }
         }
-        let reach = cell.iter().map(|a| 0.5 * (a.w * a.w + a.h * a.h).sqrt()).fold(0.0, f32::max);
-        Self { anchors, height, width, per_location: cell.len(), stride, offset: cfg.offset, reach }
+        // The farthest hull point from a location's nominal centre: a sub-centre's distance
+        // plus the largest half-diagonal.
+        let sub_reach = subs.iter().map(|&(sx, sy)| stride * sx.hypot(sy)).fold(0.0, f32::max);
+        let reach = sub_reach + cell.iter().map(|a| 0.5 * (a.w * a.w + a.h * a.h).sqrt()).fold(0.0, f32::max);
+        Self { anchors, height, width, per_location, stride, offset: cfg.offset, reach }
     }
 
     /// Indices of the anchors whose axis-aligned hull may meet the rectangle
@@ -184,7 +229,13 @@ mod tests {
 
     #[test]
     fn grid_layout_row_major_with_stride_and_offset() {
-        let cfg = AnchorConfig { sizes: vec![16.0], aspect_ratios: vec![1.0, 2.0], angles: vec![0.0], offset: 0.5 };
+        let cfg = AnchorConfig {
+            sizes: vec![16.0],
+            aspect_ratios: vec![1.0, 2.0],
+            angles: vec![0.0],
+            offset: 0.5,
+            centres_per_side: 1,
+        };
         let grid = AnchorGrid::new(&cfg, 2, 3, 16.0);
         assert_eq!(grid.anchors.len(), 2 * 3 * 2);
         // Anchor (y=1, x=2, k=1) at index (1*3 + 2)*2 + 1 = 11, centred at (16*2.5, 16*1.5).
@@ -197,19 +248,45 @@ mod tests {
     }
 
     #[test]
+    fn sub_centres_split_each_cell() {
+        let cfg = AnchorConfig {
+            sizes: vec![16.0],
+            aspect_ratios: vec![1.0, 2.0],
+            angles: vec![0.0],
+            offset: 0.0,
+            centres_per_side: 2,
+        };
+        assert_eq!(cfg.num_anchors(), 8);
+        let grid = AnchorGrid::new(&cfg, 2, 3, 16.0);
+        assert_eq!((grid.anchors.len(), grid.per_location), (2 * 3 * 8, 8));
+        // Location (y=1, x=2): sub-centres (-4, -4), (+4, -4), (-4, +4), (+4, +4) px around
+        // (32, 16), each with the two shapes.
+        let base = (3 + 2) * 8;
+        let centres: Vec<(f32, f32)> =
+            (0..4).map(|j| (grid.anchors[base + 2 * j].cx, grid.anchors[base + 2 * j].cy)).collect();
+        assert_eq!(centres, vec![(28.0, 12.0), (36.0, 12.0), (28.0, 20.0), (36.0, 20.0)]);
+        assert!((grid.anchors[base + 1].h / grid.anchors[base + 1].w - 2.0).abs() < 1e-6);
+        assert!(AnchorConfig { centres_per_side: 0, ..cfg.clone() }.validate().is_err());
+        assert!(AnchorConfig { centres_per_side: 5, ..cfg }.validate().is_err());
+    }
+
+    #[test]
     fn near_is_a_superset_of_overlapping_anchors() {
-        let grid = AnchorGrid::new(&AnchorConfig::default(), 40, 42, 16.0);
-        let target = Obb::new(270.0, 290.0, 15.0, 33.0, 20.0);
-        let th = target.hull();
-        let near: std::collections::HashSet<usize> = grid.near(th).collect();
-        for (i, a) in grid.anchors.iter().enumerate() {
-            let h = a.hull();
-            let overlap = h[0] < th[2] && th[0] < h[2] && h[1] < th[3] && th[1] < h[3];
-            if overlap {
-                assert!(near.contains(&i), "anchor {i} {a:?} overlaps but is not near");
+        for centres_per_side in [1, 2, 3] {
+            let cfg = AnchorConfig { centres_per_side, ..AnchorConfig::default() };
+            let grid = AnchorGrid::new(&cfg, 40, 42, 16.0);
+            let target = Obb::new(270.0, 290.0, 15.0, 33.0, 20.0);
+            let th = target.hull();
+            let near: std::collections::HashSet<usize> = grid.near(th).collect();
+            for (i, a) in grid.anchors.iter().enumerate() {
+                let h = a.hull();
+                let overlap = h[0] < th[2] && th[0] < h[2] && h[1] < th[3] && th[1] < h[3];
+                if overlap {
+                    assert!(near.contains(&i), "anchor {i} {a:?} overlaps but is not near");
+                }
             }
+            assert!(near.len() < grid.anchors.len());
+            assert_eq!(grid.near([1e6, 1e6, 1e6 + 1.0, 1e6 + 1.0]).count(), 0);
         }
-        assert!(near.len() < grid.anchors.len());
-        assert_eq!(grid.near([1e6, 1e6, 1e6 + 1.0, 1e6 + 1.0]).count(), 0);
     }
 }
