@@ -191,8 +191,12 @@ impl TrainConfig {
 
     /// A CPU-sized run: the `tiny` backbone on full-resolution prepared frames (0.174 m/px, the
     /// paper's grid), batches of two 384x384 training crops, AdamW, evaluation on whole frames,
-    /// a narrower box head and fewer proposals, a short warm-up. Anchors 16, 32, 64 px: the
-    /// middle three of the RADIATE baseline's 8..128, which span RADIATE's vehicles (car ~15x33 px, bus ~27x74 px).
+    /// a narrower box head and fewer proposals, a short warm-up. Anchors 16, 22, 32, 64 px: the
+    /// middle three of the RADIATE baseline's 8..128, which span RADIATE's vehicles (car ~15x33 px, bus ~27x74 px),
+    /// plus 22 px, a car's own size (15.6 x 31 px at ratio 2): with 16 and 32 alone the best
+    /// anchor of a car reaches rotated IoU 0.45 on average (docs/FUSION_ANALYSIS.md); on the
+    /// cluttered demo world the 22-px anchor lifts AP50 from 0.081 to 0.142 (radar only) and
+    /// 0.098 to 0.141 (mid fusion), docs/BENCHMARKS.md (session 25).
     /// Measured on the real sample (overfit check, docs/TRAINING.md): full resolution reaches
     /// AP50 0.61 in 400 iterations where 2x down-sampled frames reach 0.41 (adding anchors of
     /// 8 px cost AP50 on the demo data: 0.346 against 0.384).
@@ -202,7 +206,7 @@ impl TrainConfig {
         // `tiny` was tuned with detectron2's adaptive sampling, on 384x384 crops whose RoIs
         // stay small.
         cfg.head.roi.pooler.sampling_ratio = 0;
-        cfg.head.rpn.anchors.sizes = vec![16.0, 32.0, 64.0];
+        cfg.head.rpn.anchors.sizes = vec![16.0, 22.0, 32.0, 64.0];
         cfg.head.rpn.pre_nms_topk_train = 2000;
         cfg.head.rpn.post_nms_topk_train = 500;
         cfg.head.rpn.pre_nms_topk_test = 1000;
