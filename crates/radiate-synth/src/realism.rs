@@ -132,7 +132,7 @@ pub struct StatisticDef {
 pub const RANGE_BANDS_M: [(f64, f64); 5] = [(0.0, 5.0), (5.0, 20.0), (20.0, 40.0), (40.0, 70.0), (70.0, 100.0)];
 
 /// Every statistic the report measures, in report order.
-pub const STATISTICS: [StatisticDef; 34] = [
+pub const STATISTICS: [StatisticDef; 35] = [
     StatisticDef { name: "radar.grey_mean", description: "mean grey inside the 100 m disc" },
     StatisticDef { name: "radar.grey_p50", description: "median grey (the background level)" },
     StatisticDef { name: "radar.grey_p90", description: "90th percentile grey" },
@@ -191,6 +191,10 @@ pub const STATISTICS: [StatisticDef; 34] = [
     StatisticDef {
         name: "radar.object_contrast",
         description: "mean grey inside boxes / mean grey in the box's surround (box doubled, minus the box)",
+    },
+    StatisticDef {
+        name: "radar.object_contrast_p50",
+        description: "median over boxes of each box's own mean grey / its surround's (the typical box; the pooled ratio is led by the brightest)",
     },
     StatisticDef { name: "radar.objects_per_frame", description: "annotated objects per radar frame" },
     StatisticDef { name: "lidar.points_per_scan", description: "points per synced Lidar scan" },
@@ -396,6 +400,8 @@ struct Accumulator {
     inside_n: f64,
     around_sum: f64,
     around_n: f64,
+    /// Each box's inside mean / surround mean.
+    box_contrasts: Vec<f64>,
     objects: f64,
     points: f64,
     ranges: Vec<f32>,
@@ -512,6 +518,7 @@ impl Accumulator {
             let (x0, y0) = (x0.floor().max(0.0) as usize, y0.floor().max(0.0) as usize);
             let (x1, y1) = ((x1.ceil().max(0.0) as usize).min(w), (y1.ceil().max(0.0) as usize).min(h));
             let mut inside: Vec<u8> = Vec::new();
+            let (mut around_sum, mut around_n) = (0.0, 0.0);
             for row in y0..y1 {
                 for col in x0..x1 {
                     let (px, py) = (col as f32 + 0.5, row as f32 + 0.5);
@@ -519,17 +526,23 @@ impl Accumulator {
                     if obb.contains(px, py) {
                         inside.push(g);
                     } else if big.contains(px, py) {
-                        self.around_sum += g as f64;
-                        self.around_n += 1.0;
+                        around_sum += g as f64;
+                        around_n += 1.0;
                     }
                 }
             }
+            self.around_sum += around_sum;
+            self.around_n += around_n;
             if inside.is_empty() {
                 continue;
             }
             self.boxes += 1;
-            self.inside_sum += inside.iter().map(|&g| g as f64).sum::<f64>();
+            let inside_sum = inside.iter().map(|&g| g as f64).sum::<f64>();
+            self.inside_sum += inside_sum;
             self.inside_n += inside.len() as f64;
+            if around_n > 0.0 && around_sum > 0.0 {
+                self.box_contrasts.push((inside_sum / inside.len() as f64) / (around_sum / around_n));
+            }
             inside.sort_unstable();
             self.object_peak += inside[((inside.len() - 1) as f64 * 0.95).round() as usize] as f64;
         }
@@ -708,6 +721,12 @@ impl Accumulator {
             put("radar.object_peak", self.object_peak / self.boxes as f64);
             if self.around_n > 0.0 {
                 put("radar.object_contrast", (self.inside_sum / self.inside_n) / (self.around_sum / self.around_n));
+            }
+            if !self.box_contrasts.is_empty() {
+                let c = &mut self.box_contrasts;
+                c.sort_unstable_by(f64::total_cmp);
+                let n = c.len();
+                put("radar.object_contrast_p50", if n % 2 == 1 { c[n / 2] } else { 0.5 * (c[n / 2 - 1] + c[n / 2]) });
             }
         }
         put("radar.objects_per_frame", self.objects / frames);
@@ -992,6 +1011,8 @@ mod tests {
         assert_eq!(v("radar.objects_per_frame"), 1.0);
         assert_eq!(v("radar.object_peak"), 120.0);
         assert!((v("radar.object_contrast") - 6.0).abs() < 1e-9, "{}", v("radar.object_contrast"));
+        // One box: its own ratio is the pooled one.
+        assert!((v("radar.object_contrast_p50") - 6.0).abs() < 1e-9, "{}", v("radar.object_contrast_p50"));
         // Bright: the line (200 px) and the box (200 px); only the line is linear.
         let disc = m.values["radar.bright_fraction"];
         assert!(disc > 0.0);
