@@ -141,15 +141,15 @@ mod tests {
     /// The shape recorder counts exactly what a real VarMap holds after building the head.
     #[test]
     fn the_tiny_preset_counts_the_head_it_trains() {
-        // 196,194 backbone + 1,848,927 head: the trainable tensors of a `tiny` checkpoint
-        // (docs/BENCHMARKS.md, session 4; torch_train_step.py's mirror has the same count).
-        // The tiny training preset's head: anchors 16/32/64 and a 256-wide box head.
+        // 196,194 backbone + 1,858,215 head: the trainable tensors of a `tiny` checkpoint
+        // (docs/BENCHMARKS.md; torch_train_step.py's mirror has the same count).
+        // The tiny training preset's head: anchors 16/22/32/64 and a 256-wide box head.
         let cfg = FusionNetConfig::tiny();
         let mut head_cfg = HeadConfig::default();
-        head_cfg.rpn.anchors.sizes = vec![16.0, 32.0, 64.0];
+        head_cfg.rpn.anchors.sizes = vec![16.0, 22.0, 32.0, 64.0];
         head_cfg.roi.fc_dim = 256;
         let head = head_param_count(head_cfg, cfg.out_channels, cfg.stride()).unwrap();
-        assert_eq!(head, 1_848_927);
+        assert_eq!(head, 1_858_215);
     }
 
     /// The paper's head: the counts the issue that asked for them gives by hand (RPN 3x3 conv

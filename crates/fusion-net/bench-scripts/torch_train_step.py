@@ -2,7 +2,7 @@
 
 Mirrors the demo configuration (xtask/demo.toml): the tiny mid-fusion backbone
 (torch_bench.TinyMid, FusionNetConfig::tiny()) on a batch of two 384x384 crops (radar and BEV,
-3 channels each), the RPN head (3x3 conv 128 -> 128 + ReLU, 1x1 objectness for A = 36 anchors
+3 channels each), the RPN head (3x3 conv 128 -> 128 + ReLU, 1x1 objectness for A = 48 anchors
 and 1x1 deltas 5A) with BCE on 256 sampled anchors per image and L1 on the positives, the RoI
 stage on 128 RoIs per image (rotated 7x7 bilinear pooling written with affine_grid +
 grid_sample, one sample per bin, standing in for ROIAlignRotated), FC 6272 -> 256 -> 256, class
@@ -21,7 +21,7 @@ import torch.nn.functional as F
 
 from torch_bench import TINY, TinyMid, timeit
 
-A = 36          # 3 sizes x 3 ratios x 4 angles (tiny)
+A = 48          # 4 sizes x 3 ratios x 4 angles (tiny)
 ROIS = 128      # sampled RoIs per image (the paper)
 POOLED = 7
 STRIDE = 16

@@ -118,10 +118,12 @@ mod tests {
 
     #[test]
     fn the_tiny_preset_counts_the_head_it_trains() {
-        // 196,194 backbone + 1,848,927 head: the trainable tensors of a `tiny` checkpoint
-        // (docs/BENCHMARKS.md, session 4; torch_train_step.py's mirror has the same count).
+        // 196,194 backbone + 1,858,215 head: the trainable tensors of a `tiny` checkpoint
+        // (1,848,927 with session 4's three anchor sizes, docs/BENCHMARKS.md; session 25's
+        // 22-px anchor adds 12 anchors x 6 outputs x 129 weights; torch_train_step.py's mirror
+        // has the same count).
         let cfg = ModelConfig { backbone: FusionNetConfig::tiny(), head: preset_head("tiny") };
-        assert_eq!(ModelSummary::of(&cfg).unwrap().head_params, 1_848_927);
+        assert_eq!(ModelSummary::of(&cfg).unwrap().head_params, 1_858_215);
         assert_eq!(preset_head("paper"), TrainConfig::paper().head);
         assert_eq!(preset_head("a/file.toml"), HeadConfig::default());
     }
