@@ -35,9 +35,9 @@ pub struct AnchorConfig {
     #[serde(default)]
     pub offset: f32,
     /// Anchor centres per feature-map cell along each axis (`n x n` per location; 1 =
-    /// detectron2). A stride-16 map puts a centre up to 8 px from a box's, and for RADIATE's
-    /// ~15 x 30 px cars that alone caps the best anchor's rotated IoU near 0.3; two per side
-    /// halve that distance. docs/FUSION_NET.md.
+    /// detectron2). A stride-16 map puts a centre up to 8 px from a box's, which for RADIATE's
+    /// ~15 x 30 px cars holds the best anchor's mean rotated IoU near 0.45; two per side halve
+    /// that distance (measured coverage and training runs: docs/FUSION_ANALYSIS.md, section 5).
     #[serde(default = "default_centres_per_side")]
     pub centres_per_side: usize,
 }
