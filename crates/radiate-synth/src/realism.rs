@@ -132,7 +132,7 @@ pub struct StatisticDef {
 pub const RANGE_BANDS_M: [(f64, f64); 5] = [(0.0, 5.0), (5.0, 20.0), (20.0, 40.0), (40.0, 70.0), (70.0, 100.0)];
 
 /// Every statistic the report measures, in report order.
-pub const STATISTICS: [StatisticDef; 35] = [
+pub const STATISTICS: [StatisticDef; 36] = [
     StatisticDef { name: "radar.grey_mean", description: "mean grey inside the 100 m disc" },
     StatisticDef { name: "radar.grey_p50", description: "median grey (the background level)" },
     StatisticDef { name: "radar.grey_p90", description: "90th percentile grey" },
@@ -195,6 +195,10 @@ pub const STATISTICS: [StatisticDef; 35] = [
     StatisticDef {
         name: "radar.object_contrast_p50",
         description: "median over boxes of each box's own mean grey / its surround's (the typical box; the pooled ratio is led by the brightest)",
+    },
+    StatisticDef {
+        name: "radar.object_return_offset",
+        description: "median over boxes of where the return lies along the line of sight: the centroid of the grey above the surround's mean, from the box centre, over the box's half extent (< 0 toward the sensor)",
     },
     StatisticDef { name: "radar.objects_per_frame", description: "annotated objects per radar frame" },
     StatisticDef { name: "lidar.points_per_scan", description: "points per synced Lidar scan" },
@@ -402,6 +406,8 @@ struct Accumulator {
     around_n: f64,
     /// Each box's inside mean / surround mean.
     box_contrasts: Vec<f64>,
+    /// Each box's return centroid along the line of sight, over its half extent there.
+    box_offsets: Vec<f64>,
     objects: f64,
     points: f64,
     ranges: Vec<f32>,
@@ -542,6 +548,9 @@ impl Accumulator {
             self.inside_n += inside.len() as f64;
             if around_n > 0.0 && around_sum > 0.0 {
                 self.box_contrasts.push((inside_sum / inside.len() as f64) / (around_sum / around_n));
+                if let Some(f) = return_offset(img, w, (x0, y0, x1, y1), &obb, (cx, cy), around_sum / around_n) {
+                    self.box_offsets.push(f);
+                }
             }
             inside.sort_unstable();
             self.object_peak += inside[((inside.len() - 1) as f64 * 0.95).round() as usize] as f64;
@@ -728,6 +737,12 @@ impl Accumulator {
                 let n = c.len();
                 put("radar.object_contrast_p50", if n % 2 == 1 { c[n / 2] } else { 0.5 * (c[n / 2 - 1] + c[n / 2]) });
             }
+            if !self.box_offsets.is_empty() {
+                let c = &mut self.box_offsets;
+                c.sort_unstable_by(f64::total_cmp);
+                let n = c.len();
+                put("radar.object_return_offset", if n % 2 == 1 { c[n / 2] } else { 0.5 * (c[n / 2 - 1] + c[n / 2]) });
+            }
         }
         put("radar.objects_per_frame", self.objects / frames);
         if self.lidar_scans > 0 {
@@ -754,6 +769,47 @@ impl Accumulator {
             values: v,
         }
     }
+}
+
+/// Where a box's return lies along the line of sight: the centroid of the grey above
+/// `surround` (the mean grey of the box's surround) over the pixels inside `obb` (searched in
+/// the pixel window `win` = (x0, y0, x1, y1)), projected on the unit vector from the sensor at
+/// `sensor` to the box centre, over the box's half extent along that vector. -1 = at the edge
+/// facing the sensor, 0 = centred, 1 = at the far edge. `None` for a box without grey above
+/// its surround or within 20 px of the sensor (no line of sight to speak of).
+fn return_offset(
+    img: &[u8],
+    w: usize,
+    win: (usize, usize, usize, usize),
+    obb: &Obb,
+    sensor: (f64, f64),
+    surround: f64,
+) -> Option<f64> {
+    let (bx, by) = (obb.cx as f64, obb.cy as f64);
+    let (ex, ey) = (bx - sensor.0, by - sensor.1);
+    let r = ex.hypot(ey);
+    if r < 20.0 {
+        return None;
+    }
+    let (ex, ey) = (ex / r, ey / r);
+    let (x0, y0, x1, y1) = win;
+    let (mut sw, mut sx, mut sy) = (0.0, 0.0, 0.0);
+    for row in y0..y1 {
+        for col in x0..x1 {
+            let (px, py) = (col as f32 + 0.5, row as f32 + 0.5);
+            if !obb.contains(px, py) {
+                continue;
+            }
+            let wt = img[row * w + col] as f64 - surround;
+            if wt > 0.0 {
+                sw += wt;
+                sx += wt * (px as f64 - bx);
+                sy += wt * (py as f64 - by);
+            }
+        }
+    }
+    let half = obb.corners().iter().map(|&(x, y)| (x as f64 - bx) * ex + (y as f64 - by) * ey).fold(0.0, f64::max);
+    (sw > 0.0 && half > 0.0).then(|| (sx * ex + sy * ey) / sw / half)
 }
 
 /// The `q` quantile of a 256-bin histogram (the smallest value whose cumulative share reaches q).
@@ -987,6 +1043,37 @@ mod tests {
     }
 
     #[test]
+    fn return_offset_measures_along_the_line_of_sight() {
+        // A 10 x 20 px box 300 px straight ahead of the sensor (image up), lit only in its half
+        // nearer the sensor: the centroid sits 5 px towards the sensor, half of the 10 px half
+        // length. The same box turned across the line of sight and lit in its left half has its
+        // centroid off to the side, not along the line of sight.
+        let lit = |rows: std::ops::Range<usize>, cols: std::ops::Range<usize>| {
+            let mut img = vec![20u8; W * W];
+            for r in rows {
+                for c in cols.clone() {
+                    img[r * W + c] = 120;
+                }
+            }
+            img
+        };
+        let run = |img: &[u8], bbox: radiate_io::RadarBox| {
+            let objects = [Object { track_id: 1, class: radiate_io::Class::Car, bbox }];
+            let mut acc = Accumulator::new();
+            acc.radar(img, W, W, &objects, &RealismConfig::default());
+            acc.finish(vec![]).values["radar.object_return_offset"]
+        };
+        let ahead = radiate_io::RadarBox { cx: 576.0, cy: 276.0, w: 10.0, h: 20.0, angle: 0.0 };
+        let near_half = run(&lit(276..286, 571..581), ahead);
+        assert!((near_half + 0.5).abs() < 1e-9, "{near_half}");
+        let far_half = run(&lit(266..276, 571..581), ahead);
+        assert!((far_half - 0.5).abs() < 1e-9, "{far_half}");
+        let across = radiate_io::RadarBox { cx: 576.0, cy: 276.0, w: 10.0, h: 20.0, angle: 90.0 };
+        let lengthwise = run(&lit(271..281, 566..576), across);
+        assert!(lengthwise.abs() < 1e-6, "{lengthwise}");
+    }
+
+    #[test]
     fn radar_statistics_of_a_built_image() {
         // Background 20 everywhere, a 100 x 2 px bright line (grey 150) at 30 m, and one
         // annotated 10 x 20 px box of grey 120 at 60 m with its surround at the background.
@@ -1013,6 +1100,8 @@ mod tests {
         assert!((v("radar.object_contrast") - 6.0).abs() < 1e-9, "{}", v("radar.object_contrast"));
         // One box: its own ratio is the pooled one.
         assert!((v("radar.object_contrast_p50") - 6.0).abs() < 1e-9, "{}", v("radar.object_contrast_p50"));
+        // A uniformly bright box returns from its centre.
+        assert!(v("radar.object_return_offset").abs() < 1e-9, "{}", v("radar.object_return_offset"));
         // Bright: the line (200 px) and the box (200 px); only the line is linear.
         let disc = m.values["radar.bright_fraction"];
         assert!(disc > 0.0);
