@@ -731,17 +731,11 @@ impl Accumulator {
             if self.around_n > 0.0 {
                 put("radar.object_contrast", (self.inside_sum / self.inside_n) / (self.around_sum / self.around_n));
             }
-            if !self.box_contrasts.is_empty() {
-                let c = &mut self.box_contrasts;
-                c.sort_unstable_by(f64::total_cmp);
-                let n = c.len();
-                put("radar.object_contrast_p50", if n % 2 == 1 { c[n / 2] } else { 0.5 * (c[n / 2 - 1] + c[n / 2]) });
+            if let Some(m) = median(&mut self.box_contrasts) {
+                put("radar.object_contrast_p50", m);
             }
-            if !self.box_offsets.is_empty() {
-                let c = &mut self.box_offsets;
-                c.sort_unstable_by(f64::total_cmp);
-                let n = c.len();
-                put("radar.object_return_offset", if n % 2 == 1 { c[n / 2] } else { 0.5 * (c[n / 2 - 1] + c[n / 2]) });
+            if let Some(m) = median(&mut self.box_offsets) {
+                put("radar.object_return_offset", m);
             }
         }
         put("radar.objects_per_frame", self.objects / frames);
@@ -768,6 +762,17 @@ impl Accumulator {
             boxes: self.boxes,
             values: v,
         }
+    }
+}
+
+/// The median (the mean of the middle two for an even count); `None` when empty.
+fn median(v: &mut [f64]) -> Option<f64> {
+    v.sort_unstable_by(f64::total_cmp);
+    let n = v.len();
+    match n {
+        0 => None,
+        _ if n % 2 == 1 => Some(v[n / 2]),
+        _ => Some(0.5 * (v[n / 2 - 1] + v[n / 2])),
     }
 }
 
