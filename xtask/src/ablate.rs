@@ -318,23 +318,11 @@ fn resolved_config(bin: &Path, config: &str) -> Result<Value> {
     serde_json::from_str(&text).context("radfuse train --print-config printed no JSON")
 }
 
-/// The `--set` overrides of a cell: the run length, the LR steps scaled to it, and the kernels.
+/// The `--set` overrides of a cell: the run length, the LR steps (and weight averaging) scaled to
+/// it, and the kernels.
 fn overrides(plan: &Plan, base: &Value, cell: &Cell) -> Vec<String> {
-    let base_iterations = base["run"]["iterations"].as_u64().unwrap_or(1).max(1) as f64;
-    let scale = plan.iterations as f64 / base_iterations;
-    let steps: Vec<String> = base["solver"]["steps"]
-        .as_array()
-        .into_iter()
-        .flatten()
-        .filter_map(Value::as_f64)
-        .map(|s| ((s * scale).round() as usize).clamp(1, plan.iterations).to_string())
-        .collect();
-    let mut sets = vec![
-        format!("run.iterations={}", plan.iterations),
-        format!("solver.steps=[{}]", steps.join(", ")),
-        "run.eval_period=0".into(),
-        "run.final_eval=false".into(),
-    ];
+    let mut sets = crate::scaled_schedule(base, plan.iterations);
+    sets.extend(["run.eval_period=0".to_string(), "run.final_eval=false".to_string()]);
     let warmup = base["solver"]["warmup_iters"].as_u64().unwrap_or(0) as usize;
     if warmup >= plan.iterations {
         sets.push(format!("solver.warmup_iters={}", plan.iterations / 10));

@@ -13,7 +13,8 @@ use anyhow::{Context, Result, bail};
 
 /// Demo settings (flags: `--iterations N`, `--sequences N`, `--frames N`, `--fusion-only`).
 struct Options {
-    /// Overrides `xtask/demo.toml`'s `run.iterations` when given.
+    /// Overrides `xtask/demo.toml`'s `run.iterations` when given, with its LR step and weight
+    /// averaging moved to the same fraction of the run.
     iterations: Option<usize>,
     sequences: usize,
     frames: usize,
@@ -82,6 +83,16 @@ pub fn run(args: &[String]) -> Result<()> {
         runs.push(("radar_only", "run-radar"));
     }
     let config = crate::workspace_root().join("xtask").join("demo.toml").to_string_lossy().into_owned();
+    // `--iterations N` moves the LR step and the weight averaging with the run's length.
+    let schedule: Vec<String> = match opts.iterations {
+        Some(n) => {
+            let text = crate::radfuse_output(&bin, &["train", "--config", &config, "--print-config"])?;
+            let base: serde_json::Value =
+                serde_json::from_str(&text).context("radfuse train --print-config printed no JSON")?;
+            crate::scaled_schedule(&base, n)
+        }
+        None => Vec::new(),
+    };
     // The modes train side by side: one run keeps about one core busy (candle's elementwise
     // ops run on the calling thread), so two together take little longer than one
     // (docs/BENCHMARKS.md, session 4). Each mode's output goes to target/demo/<mode>.log.
@@ -94,8 +105,7 @@ pub fn run(args: &[String]) -> Result<()> {
         let handles: Vec<_> = runs
             .iter()
             .map(|&(fusion, name)| {
-                let (bin, config, prepared, foggy, p) = (&bin, &config, &prepared, &foggy, &p);
-                let iterations = opts.iterations.map(|n| n.to_string());
+                let (bin, config, prepared, foggy, p, schedule) = (&bin, &config, &prepared, &foggy, &p, &schedule);
                 scope.spawn(move || -> Result<(String, f64, serde_json::Value)> {
                     let run = p(name);
                     let log = std::path::PathBuf::from(p(&format!("{fusion}.log")));
@@ -116,8 +126,8 @@ pub fn run(args: &[String]) -> Result<()> {
                         "good_and_bad_weather",
                         "--quiet",
                     ];
-                    if let Some(n) = &iterations {
-                        train.extend(["--iterations", n.as_str()]);
+                    for set in schedule {
+                        train.extend(["--set", set.as_str()]);
                     }
                     crate::radfuse_logged(bin, &train, &log)?;
                     let train_seconds = t.elapsed().as_secs_f64();

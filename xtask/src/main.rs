@@ -142,3 +142,35 @@ pub fn read_json(path: &Path) -> Result<serde_json::Value> {
     let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
     serde_json::from_str(&text).with_context(|| format!("{}: not JSON", path.display()))
 }
+
+/// `--set` overrides that run the resolved training config `base` (`radfuse train
+/// --print-config`) for `iterations` instead: the run length, and the LR steps and the start of
+/// weight averaging (`run.average_from`, when set) moved to the same fraction of the run.
+pub fn scaled_schedule(base: &serde_json::Value, iterations: usize) -> Vec<String> {
+    let base_iterations = base["run"]["iterations"].as_u64().unwrap_or(1).max(1) as f64;
+    let scale = |at: f64| ((at * iterations as f64 / base_iterations).round() as usize).clamp(1, iterations);
+    let steps: Vec<String> = base["solver"]["steps"]
+        .as_array()
+        .into_iter()
+        .flatten()
+        .filter_map(serde_json::Value::as_f64)
+        .map(|s| scale(s).to_string())
+        .collect();
+    let mut sets = vec![format!("run.iterations={iterations}"), format!("solver.steps=[{}]", steps.join(", "))];
+    if let Some(from) = base["run"]["average_from"].as_f64() {
+        sets.push(format!("run.average_from={}", scale(from)));
+    }
+    sets
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn scaled_schedule_keeps_the_fractions() {
+        let base = serde_json::json!({"run": {"iterations": 2800, "average_from": 2380}, "solver": {"steps": [2380]}});
+        let sets = super::scaled_schedule(&base, 5600);
+        assert_eq!(sets, ["run.iterations=5600", "solver.steps=[4760]", "run.average_from=4760"]);
+        let none = serde_json::json!({"run": {"iterations": 1500, "average_from": null}, "solver": {"steps": [1200]}});
+        assert_eq!(super::scaled_schedule(&none, 300), ["run.iterations=300", "solver.steps=[240]"]);
+    }
+}
