@@ -182,7 +182,7 @@ pub fn run(args: &[String]) -> Result<()> {
         Some(d) => d.clone(),
         None => synthetic_data(&bin, &plan)?,
     };
-    let base = resolved_config(&bin, &plan.config)?;
+    let base = crate::resolved_config(&bin, &plan.config)?;
     let all = cells(&plan);
     println!(
         "ablate ({} plan): {} runs of {} iterations, {} side by side, into {}",
@@ -310,12 +310,6 @@ fn synthetic_data(bin: &Path, plan: &Plan) -> Result<PathBuf> {
     }
     crate::radfuse(bin, &["prepare", "--radiate", &s(&radiate), "--out", &s(&prepared)])?;
     Ok(prepared)
-}
-
-/// The base config resolved by `radfuse train --print-config`.
-fn resolved_config(bin: &Path, config: &str) -> Result<Value> {
-    let text = crate::radfuse_output(bin, &["train", "--config", config, "--print-config"])?;
-    serde_json::from_str(&text).context("radfuse train --print-config printed no JSON")
 }
 
 /// The `--set` overrides of a cell: the run length, the LR steps (and weight averaging) scaled to

@@ -85,12 +85,7 @@ pub fn run(args: &[String]) -> Result<()> {
     let config = crate::workspace_root().join("xtask").join("demo.toml").to_string_lossy().into_owned();
     // `--iterations N` moves the LR step and the weight averaging with the run's length.
     let schedule: Vec<String> = match opts.iterations {
-        Some(n) => {
-            let text = crate::radfuse_output(&bin, &["train", "--config", &config, "--print-config"])?;
-            let base: serde_json::Value =
-                serde_json::from_str(&text).context("radfuse train --print-config printed no JSON")?;
-            crate::scaled_schedule(&base, n)
-        }
+        Some(n) => crate::scaled_schedule(&crate::resolved_config(&bin, &config)?, n),
         None => Vec::new(),
     };
     // The modes train side by side: one run keeps about one core busy (candle's elementwise

@@ -143,6 +143,12 @@ pub fn read_json(path: &Path) -> Result<serde_json::Value> {
     serde_json::from_str(&text).with_context(|| format!("{}: not JSON", path.display()))
 }
 
+/// A training config resolved by `radfuse train --print-config` (a preset or a TOML file).
+pub fn resolved_config(bin: &Path, config: &str) -> Result<serde_json::Value> {
+    let text = radfuse_output(bin, &["train", "--config", config, "--print-config"])?;
+    serde_json::from_str(&text).context("radfuse train --print-config printed no JSON")
+}
+
 /// `--set` overrides that run the resolved training config `base` (`radfuse train
 /// --print-config`) for `iterations` instead: the run length, and the LR steps and the start of
 /// weight averaging (`run.average_from`, when set) moved to the same fraction of the run.

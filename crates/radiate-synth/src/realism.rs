@@ -524,6 +524,8 @@ impl Accumulator {
             let (x0, y0) = (x0.floor().max(0.0) as usize, y0.floor().max(0.0) as usize);
             let (x1, y1) = ((x1.ceil().max(0.0) as usize).min(w), (y1.ceil().max(0.0) as usize).min(h));
             let mut inside: Vec<u8> = Vec::new();
+            // The inside pixels' centres, in `inside`'s order (for `return_offset`).
+            let mut inside_at: Vec<(f32, f32)> = Vec::new();
             let (mut around_sum, mut around_n) = (0.0, 0.0);
             for row in y0..y1 {
                 for col in x0..x1 {
@@ -531,6 +533,7 @@ impl Accumulator {
                     let g = img[row * w + col];
                     if obb.contains(px, py) {
                         inside.push(g);
+                        inside_at.push((px, py));
                     } else if big.contains(px, py) {
                         around_sum += g as f64;
                         around_n += 1.0;
@@ -548,7 +551,7 @@ impl Accumulator {
             self.inside_n += inside.len() as f64;
             if around_n > 0.0 && around_sum > 0.0 {
                 self.box_contrasts.push((inside_sum / inside.len() as f64) / (around_sum / around_n));
-                if let Some(f) = return_offset(img, w, (x0, y0, x1, y1), &obb, (cx, cy), around_sum / around_n) {
+                if let Some(f) = return_offset(&inside, &inside_at, &obb, (cx, cy), around_sum / around_n) {
                     self.box_offsets.push(f);
                 }
             }
@@ -777,19 +780,12 @@ fn median(v: &mut [f64]) -> Option<f64> {
 }
 
 /// Where a box's return lies along the line of sight: the centroid of the grey above
-/// `surround` (the mean grey of the box's surround) over the pixels inside `obb` (searched in
-/// the pixel window `win` = (x0, y0, x1, y1)), projected on the unit vector from the sensor at
+/// `surround` (the mean grey of the box's surround) over the pixels inside `obb` (their greys
+/// and, in the same order, their centres `at`), projected on the unit vector from the sensor at
 /// `sensor` to the box centre, over the box's half extent along that vector. -1 = at the edge
 /// facing the sensor, 0 = centred, 1 = at the far edge. `None` for a box without grey above
 /// its surround or within 20 px of the sensor (no line of sight to speak of).
-fn return_offset(
-    img: &[u8],
-    w: usize,
-    win: (usize, usize, usize, usize),
-    obb: &Obb,
-    sensor: (f64, f64),
-    surround: f64,
-) -> Option<f64> {
+fn return_offset(grey: &[u8], at: &[(f32, f32)], obb: &Obb, sensor: (f64, f64), surround: f64) -> Option<f64> {
     let (bx, by) = (obb.cx as f64, obb.cy as f64);
     let (ex, ey) = (bx - sensor.0, by - sensor.1);
     let r = ex.hypot(ey);
@@ -797,20 +793,13 @@ fn return_offset(
         return None;
     }
     let (ex, ey) = (ex / r, ey / r);
-    let (x0, y0, x1, y1) = win;
     let (mut sw, mut sx, mut sy) = (0.0, 0.0, 0.0);
-    for row in y0..y1 {
-        for col in x0..x1 {
-            let (px, py) = (col as f32 + 0.5, row as f32 + 0.5);
-            if !obb.contains(px, py) {
-                continue;
-            }
-            let wt = img[row * w + col] as f64 - surround;
-            if wt > 0.0 {
-                sw += wt;
-                sx += wt * (px as f64 - bx);
-                sy += wt * (py as f64 - by);
-            }
+    for (&g, &(px, py)) in grey.iter().zip(at) {
+        let wt = g as f64 - surround;
+        if wt > 0.0 {
+            sw += wt;
+            sx += wt * (px as f64 - bx);
+            sy += wt * (py as f64 - by);
         }
     }
     let half = obb.corners().iter().map(|&(x, y)| (x as f64 - bx) * ex + (y as f64 - by) * ey).fold(0.0, f64::max);
