@@ -111,9 +111,10 @@ fn cited_paths_are_found_where_they_start_a_word() {
 }
 
 /// The layers of docs/ARCHITECTURE.md, bottom first.
-const LAYERS: [&[&str]; 5] = [
+const LAYERS: [&[&str]; 6] = [
     &["radiate-io", "lidar-bev", "coco-eval", "ptx-build"],
     &["radiate-synth", "prepare", "render"],
+    &["tensor-ops"],
     &["rpn-obb", "fusion-net"],
     &["detector", "trainer"],
     &["cli"],

@@ -14,7 +14,9 @@ use crate::depthwise::{DepthwiseGeometry, depthwise_conv2d};
 /// 1x1 convolution of `x` (B, C_in, H, W) with `weight` (C_out, C_in, 1, 1) and an optional
 /// `bias` (C_out), written as a batched matmul `(C_out, C_in) x (B, C_in, H*W)`. Returns
 /// (B, C_out, H, W). Candle's conv2d backward is a scalar transposed convolution on CPU; the
-/// matmul's backward is two more matmuls (docs/BENCHMARKS.md, `conv1x1_fwd_bwd`).
+/// matmul's backward is two more matmuls (docs/BENCHMARKS.md, `conv1x1_fwd_bwd`). The product
+/// and the bias are `tensor_ops`' ops, whose backward sums the weight and bias gradients over
+/// contiguous memory (Candle's broadcast forms sum them with a strided reduction).
 pub fn conv1x1_matmul(x: &Tensor, weight: &Tensor, bias: Option<&Tensor>) -> Result<Tensor> {
     let (b, cin, h, w) = x.dims4()?;
     let (cout, wcin, one_h, one_w) = weight.dims4()?;
@@ -28,10 +30,10 @@ pub fn conv1x1_matmul(x: &Tensor, weight: &Tensor, bias: Option<&Tensor>) -> Res
     let out = if b == 1 {
         w2.matmul(&x.reshape((cin, h * w))?)?.reshape((1, cout, h, w))?
     } else {
-        w2.broadcast_matmul(&x.reshape((b, cin, h * w))?)?.reshape((b, cout, h, w))?
+        tensor_ops::shared_weight_matmul(&w2, &x.reshape((b, cin, h * w))?)?.reshape((b, cout, h, w))?
     };
     match bias {
-        Some(bias) => out.broadcast_add(&bias.reshape((1, cout, 1, 1))?),
+        Some(bias) => tensor_ops::add_bias(&out, bias, 1),
         None => Ok(out),
     }
 }
@@ -113,14 +115,12 @@ impl Module for PatchConv {
                 .contiguous()?
                 .reshape((b * hp * wp, cin * k * k))?;
             let w2 = self.weight.reshape((cout, cin * k * k))?;
-            patches
-                .matmul(&w2.t()?)?
-                .broadcast_add(&self.bias)?
+            tensor_ops::add_bias(&patches.matmul(&w2.t()?)?, &self.bias, 1)?
                 .reshape((b, hp, wp, cout))?
                 .permute((0, 3, 1, 2))?
                 .contiguous()
         } else {
-            x.conv2d(&self.weight, 0, s, 1, 1)?.broadcast_add(&self.bias.reshape((1, cout, 1, 1))?)
+            tensor_ops::add_bias(&x.conv2d(&self.weight, 0, s, 1, 1)?, &self.bias, 1)
         }
     }
 }
@@ -159,7 +159,7 @@ impl DepthwiseConv {
         let geom = DepthwiseGeometry::same(self.kernel, self.kernel, dilation);
         let out = depthwise_conv2d(x, &self.weight, geom)?;
         match &self.bias {
-            Some(bias) => out.broadcast_add(&bias.reshape((1, (), 1, 1))?),
+            Some(bias) => tensor_ops::add_bias(&out, bias, 1),
             None => Ok(out),
         }
     }

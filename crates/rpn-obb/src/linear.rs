@@ -8,7 +8,8 @@
 //! for seconds, the peak of a recomputing training step. [`linear`] computes the same forward
 //! product and gives the weight its gradient directly from a custom op (the same product,
 //! transposed), so Candle's store adds it once. The same f32 products as the graph form, so
-//! the same numbers (tested).
+//! the same output and input and weight gradients (tested); the bias is `tensor_ops::add_bias`,
+//! whose gradient is summed in f64 (equal to f32 rounding).
 
 use candle_core::{CpuStorage, CustomOp2, DType, Layout, Shape, Tensor, bail};
 use candle_nn::Linear;
@@ -24,7 +25,7 @@ pub fn linear(layer: &Linear, x: &Tensor) -> candle_core::Result<Tensor> {
     let y = x.detach().matmul(&w.detach().t()?)?;
     let out = x.apply_op2(w, LinearGrad { y })?;
     match layer.bias() {
-        Some(b) => out.broadcast_add(b),
+        Some(b) => tensor_ops::add_bias(&out, b, 1),
         None => Ok(out),
     }
 }
@@ -73,9 +74,10 @@ mod tests {
     use super::*;
     use candle_core::{Device, Var};
 
-    /// Output and gradients (input, weight, bias) equal candle-nn's `Linear` bit for bit.
+    /// Output and the input and weight gradients equal candle-nn's `Linear` bit for bit, the
+    /// bias gradient (an f64 sum here, f32 there) to f32 rounding.
     #[test]
-    fn equals_candle_nn_linear_bit_for_bit() {
+    fn equals_candle_nn_linear() {
         let dev = Device::Cpu;
         for (r, d_in, d_out) in [(5, 7, 3), (130, 200, 70)] {
             let x = Var::from_tensor(&Tensor::randn(0f32, 1.0, (r, d_in), &dev).unwrap()).unwrap();
@@ -99,8 +101,15 @@ mod tests {
             same(&ours, &reference);
             let g_ref = (&reference * &up).unwrap().relu().unwrap().sum_all().unwrap().backward().unwrap();
             let g = (&ours * &up).unwrap().relu().unwrap().sum_all().unwrap().backward().unwrap();
-            for v in [&x, &w, &b] {
+            for v in [&x, &w] {
                 same(g.get(v.as_tensor()).unwrap(), g_ref.get(v.as_tensor()).unwrap());
+            }
+            let (db, db_ref) = (
+                g.get(b.as_tensor()).unwrap().to_vec1::<f32>().unwrap(),
+                g_ref.get(b.as_tensor()).unwrap().to_vec1::<f32>().unwrap(),
+            );
+            for (p, q) in db.iter().zip(&db_ref) {
+                assert!((p - q).abs() <= 1e-5 * (1.0 + q.abs()), "bias gradient {p} against {q} at {r}x{d_in}x{d_out}");
             }
         }
     }

@@ -12,7 +12,7 @@
 //! Inference: softmax, per-class boxes, score `> 0.05`, per-class rotated NMS (RADIATE baseline
 //! 0.2), at most 100 detections per image.
 
-use candle_core::{DType, Device, Module, Tensor};
+use candle_core::{DType, Device, Tensor};
 use candle_nn::{Init, Linear, VarBuilder};
 use rand::Rng;
 use serde::{Deserialize, Serialize};
@@ -276,7 +276,7 @@ impl BoxHead {
         for fc in &self.fcs {
             x = crate::linear::linear(fc, &x)?.relu()?;
         }
-        Ok((self.cls_score.forward(&x)?, self.bbox_pred.forward(&x)?))
+        Ok((crate::linear::linear(&self.cls_score, &x)?, crate::linear::linear(&self.bbox_pred, &x)?))
     }
 }
 

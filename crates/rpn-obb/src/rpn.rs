@@ -229,9 +229,9 @@ impl RpnHead {
         let rows = conv3x3_rows(features, self.conv.weight(), self.conv.bias())?.relu()?;
         let c_out = rows.dim(1)?;
         let ow = self.objectness_w.reshape((a, c_out))?;
-        let logits = rows.matmul(&ow.t()?)?.broadcast_add(&self.objectness_b)?.reshape((b, h * w * a))?;
+        let logits = tensor_ops::add_bias(&rows.matmul(&ow.t()?)?, &self.objectness_b, 1)?.reshape((b, h * w * a))?;
         let dw = self.deltas_w.reshape((5 * a, c_out))?;
-        let deltas = rows.matmul(&dw.t()?)?.broadcast_add(&self.deltas_b)?.reshape((b, h * w * a, 5))?;
+        let deltas = tensor_ops::add_bias(&rows.matmul(&dw.t()?)?, &self.deltas_b, 1)?.reshape((b, h * w * a, 5))?;
         Ok((logits, deltas))
     }
 }
@@ -428,7 +428,7 @@ pub fn conv3x3_rows(x: &Tensor, weight: &Tensor, bias: Option<&Tensor>) -> candl
     let c_out = weight.dim(0)?;
     let out = crate::conv3x3::conv3x3(x, weight)?.transpose(1, 2)?.reshape((b * h * w, c_out))?;
     match bias {
-        Some(bias) => out.broadcast_add(bias),
+        Some(bias) => tensor_ops::add_bias(&out, bias, 1),
         None => Ok(out),
     }
 }
