@@ -90,7 +90,10 @@ pub fn run(args: &[String]) -> Result<()> {
     };
     // The modes train side by side: one run keeps about one core busy (candle's elementwise
     // ops run on the calling thread), so two together take little longer than one
-    // (docs/BENCHMARKS.md, session 4). Each mode's output goes to target/demo/<mode>.log.
+    // (docs/BENCHMARKS.md, session 4). With a thread each: on every core, each run's idle gemm
+    // and kernel workers spin against the other run (27% longer, session 27). Each mode's
+    // output goes to target/demo/<mode>.log.
+    let threads = threads_per_run(runs.len());
     println!(
         "training {} side by side (logs: {}/<mode>.log)",
         runs.iter().map(|r| r.0).collect::<Vec<_>>().join(" and "),
@@ -100,12 +103,15 @@ pub fn run(args: &[String]) -> Result<()> {
         let handles: Vec<_> = runs
             .iter()
             .map(|&(fusion, name)| {
-                let (bin, config, prepared, foggy, p, schedule) = (&bin, &config, &prepared, &foggy, &p, &schedule);
+                let (bin, config, prepared, foggy, p, schedule, threads) =
+                    (&bin, &config, &prepared, &foggy, &p, &schedule, &threads);
                 scope.spawn(move || -> Result<(String, f64, serde_json::Value)> {
                     let run = p(name);
                     let log = std::path::PathBuf::from(p(&format!("{fusion}.log")));
                     let t = Instant::now();
                     let mut train = vec![
+                        "--threads",
+                        threads,
                         "train",
                         "--data",
                         prepared,
@@ -130,7 +136,19 @@ pub fn run(args: &[String]) -> Result<()> {
                     let eval_dir = p(&format!("eval-{fusion}"));
                     crate::radfuse_logged(
                         bin,
-                        &["eval", "--data", prepared, "--split", "test", "--checkpoint", &run, "--out", &eval_dir],
+                        &[
+                            "--threads",
+                            threads,
+                            "eval",
+                            "--data",
+                            prepared,
+                            "--split",
+                            "test",
+                            "--checkpoint",
+                            &run,
+                            "--out",
+                            &eval_dir,
+                        ],
                         &log,
                     )?;
                     let metrics: serde_json::Value = crate::read_json(&Path::new(&eval_dir).join("metrics.json"))?;
@@ -268,4 +286,10 @@ pub fn run(args: &[String]) -> Result<()> {
 fn last_iteration(run: &Path) -> Option<u64> {
     let text = std::fs::read_to_string(run.join("metrics.jsonl")).ok()?;
     text.lines().rev().find_map(|l| serde_json::from_str::<serde_json::Value>(l).ok()?.get("iteration")?.as_u64())
+}
+
+/// Threads for each of `runs` side-by-side runs: an equal share of the cores, at least one.
+fn threads_per_run(runs: usize) -> String {
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    (cores / runs.max(1)).max(1).to_string()
 }

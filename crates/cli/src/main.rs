@@ -37,6 +37,12 @@ fn tune_allocator() {
 #[derive(Parser)]
 #[command(name = "radfuse", version, about, long_about = None, propagate_version = true)]
 struct Cli {
+    /// Threads for gemm and radfuse's parallel kernels (default: one per core). Two jobs that
+    /// share a machine run best with a share each: `cargo xtask demo` trains its two modes
+    /// side by side with `--threads 1` each, 27% less time than both on every core, whose
+    /// idle workers spin against the other job (docs/BENCHMARKS.md, session 27).
+    #[arg(long, global = true, value_name = "N", value_parser = clap::value_parser!(u16).range(1..))]
+    threads: Option<u16>,
     #[command(subcommand)]
     command: Command,
 }
@@ -83,6 +89,12 @@ fn main() -> ExitCode {
     }
     tune_allocator();
     let cli = Cli::parse();
+    if let Some(n) = cli.threads {
+        // Candle's gemm reads RAYON_NUM_THREADS at every product, rayon when its global pool
+        // starts (on first use, after this).
+        // SAFETY: argument parsing started no thread; this is still the only one.
+        unsafe { std::env::set_var("RAYON_NUM_THREADS", n.to_string()) };
+    }
     let result: anyhow::Result<()> = match cli.command {
         Command::Synth(args) => cmd::synth::run(args),
         Command::SynthReport(args) => cmd::synth_report::run(args),
