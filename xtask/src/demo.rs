@@ -90,9 +90,9 @@ pub fn run(args: &[String]) -> Result<()> {
     };
     // The modes train side by side: one run keeps about one core busy (candle's elementwise
     // ops run on the calling thread), so two together take little longer than one
-    // (docs/BENCHMARKS.md, session 4). With a thread each: on every core, each run's idle gemm
-    // and kernel workers spin against the other run (27% longer, session 27). Each mode's
-    // output goes to target/demo/<mode>.log.
+    // (docs/BENCHMARKS.md, session 4). With a share of the cores each: on every core, each
+    // run's idle gemm and kernel workers spin against the other run (radar only 13% and mid
+    // fusion 6% slower, session 27). Each mode's output goes to target/demo/<mode>.log.
     let threads = threads_per_run(runs.len());
     println!(
         "training {} side by side (logs: {}/<mode>.log)",

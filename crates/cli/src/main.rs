@@ -37,10 +37,11 @@ fn tune_allocator() {
 #[derive(Parser)]
 #[command(name = "radfuse", version, about, long_about = None, propagate_version = true)]
 struct Cli {
-    /// Threads for gemm and radfuse's parallel kernels (default: one per core). Two jobs that
-    /// share a machine run best with a share each: `cargo xtask demo` trains its two modes
-    /// side by side with `--threads 1` each, 27% less time than both on every core, whose
-    /// idle workers spin against the other job (docs/BENCHMARKS.md, session 27).
+    /// Threads for gemm and radfuse's parallel kernels (default: one per core). Jobs that share
+    /// a machine run better with a share each, since idle workers spin against the other job:
+    /// `cargo xtask demo` trains its two modes side by side with `--threads 1` each on 2 cores
+    /// (radar only 13% and mid fusion 6% faster than both on every core, docs/BENCHMARKS.md,
+    /// session 27). Results do not depend on it.
     #[arg(long, global = true, value_name = "N", value_parser = clap::value_parser!(u16).range(1..))]
     threads: Option<u16>,
     #[command(subcommand)]
