@@ -181,6 +181,28 @@ fn a_changed_record_fails_its_checksum_and_a_bad_header_is_refused() {
     assert!(err.contains("header"), "{err}");
 }
 
+/// A record is hashed the first time it is checked while its sequence is open, not at every
+/// read; opening the sequence again checks it again.
+#[test]
+fn a_record_is_hashed_once_per_open_sequence() {
+    let dir = tempfile::tempdir().unwrap();
+    write_sequence(dir.path(), "snow_1_0", "test", "snow", 3);
+    let seq_dir = dir.path().join("sequences/snow_1_0");
+    let bin = seq_dir.join("frames.bin");
+    let mut bytes = std::fs::read(&bin).unwrap();
+    let seq = PreparedSequence::open(&seq_dir).unwrap();
+    seq.verify_record(2).unwrap();
+    // Written in place (which radfuse never does): the open mapping sees the change, the
+    // record already checked is not hashed again, the one not yet checked is.
+    bytes[32 + 2 * 768 + 5] ^= 0x40;
+    bytes[32 + 768 + 5] ^= 0x40;
+    std::fs::write(&bin, &bytes).unwrap();
+    seq.verify_record(2).unwrap();
+    assert!(seq.verify_record(1).is_err());
+    let reopened = PreparedSequence::open(&seq_dir).unwrap();
+    assert!(reopened.verify_record(2).is_err());
+}
+
 #[test]
 fn edited_grid_fields_are_errors_not_panics() {
     let dir = tempfile::tempdir().unwrap();

@@ -4,6 +4,7 @@
 use std::collections::BTreeMap;
 use std::fs::File;
 use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
 
 use memmap2::Mmap;
 
@@ -22,6 +23,8 @@ pub struct PreparedSequence {
     index: SequenceIndex,
     /// `frames.bin`: the header, then the records.
     map: Mmap,
+    /// Records whose checksum matched since the sequence was opened.
+    verified: Vec<AtomicBool>,
 }
 
 impl PreparedSequence {
@@ -70,12 +73,20 @@ impl PreparedSequence {
                 index.record_bytes
             )));
         }
-        Ok(PreparedSequence { dir: dir.to_path_buf(), index, map })
+        let verified = (0..index.n_frames).map(|_| AtomicBool::new(false)).collect();
+        Ok(PreparedSequence { dir: dir.to_path_buf(), index, map, verified })
     }
 
     /// Checks record `i` against the checksum its index holds; an error names the file and
-    /// the frame.
+    /// the frame. A record that matched once is not hashed again while this sequence is open:
+    /// the mapping is read-only and a prepared sequence is replaced, never written in place.
+    /// A training run reads each record many times, and hashing the whole 5.3 MB record
+    /// (of which a crop reads a ninth) was half of the loader's time (docs/BENCHMARKS.md,
+    /// session 27).
     pub fn verify_record(&self, i: usize) -> Result<()> {
+        if self.verified.get(i).is_some_and(|v| v.load(Ordering::Relaxed)) {
+            return Ok(());
+        }
         let got = record_checksum(self.record(i));
         let want = &self.index.checksums[i];
         if &got != want {
@@ -87,6 +98,9 @@ impl PreparedSequence {
                     self.index.frames[i].radar_frame
                 ),
             });
+        }
+        if let Some(v) = self.verified.get(i) {
+            v.store(true, Ordering::Relaxed);
         }
         Ok(())
     }
