@@ -5,8 +5,8 @@
 //! Candle 0.11's graph form of `x.broadcast_add(bias)` keeps a full-size broadcast copy node,
 //! and its backward sums the gradient over the broadcast dimensions with a generic strided
 //! reduction that spends several integer divisions on every element: for the `tiny` training
-//! step (biases on `(2, C, 24, 24)` maps and `(1152, C)` rows) that was 16 ms of a 150 ms
-//! step, more than the backbone's forward (docs/BENCHMARKS.md, session 27).
+//! step (biases on `(2, C, 24, 24)` maps and `(1152, C)` rows) that was a tenth of the step's
+//! time, about as much as the backbone's whole forward (docs/BENCHMARKS.md, session 27).
 //! `w.broadcast_matmul(x)` copies the weight once per batch element and sums its gradient the
 //! same way. [`add_bias`] and [`shared_weight_matmul`] compute the same values in one pass,
 //! give the input gradient as the upstream gradient itself (no copy) and sum the bias and
