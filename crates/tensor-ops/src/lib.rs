@@ -126,7 +126,13 @@ impl CustomOp2 for BiasAdd {
         Ok((CpuStorage::F32(out), l1.shape().clone()))
     }
 
-    fn bwd(&self, x: &Tensor, _bias: &Tensor, _res: &Tensor, grad: &Tensor) -> Result<(Option<Tensor>, Option<Tensor>)> {
+    fn bwd(
+        &self,
+        x: &Tensor,
+        _bias: &Tensor,
+        _res: &Tensor,
+        grad: &Tensor,
+    ) -> Result<(Option<Tensor>, Option<Tensor>)> {
         let (_, c, inner) = split_at(x.dims(), self.dim);
         let sums = with_host(grad, "add_bias", "the gradient", |g| channel_sums(g, c, inner))?;
         let d_bias = Tensor::from_vec(sums, c, x.device())?;
