@@ -23,7 +23,6 @@
 use std::cell::Cell;
 use std::sync::{Arc, Mutex};
 
-use candle_core::backend::BackendStorage;
 use candle_core::{CpuStorage, CustomOp3, DType, Layout, Module, Result, Shape, Tensor, Var};
 use candle_nn::{BatchNorm, BatchNormConfig, VarBuilder};
 use rayon::prelude::*;
@@ -118,14 +117,7 @@ impl Module for BatchNorm2d {
 }
 
 fn f32_slice<'a>(s: &'a CpuStorage, l: &Layout, what: &str) -> Result<&'a [f32]> {
-    let data = match s {
-        CpuStorage::F32(v) => v.as_slice(),
-        other => candle_core::bail!("batch norm {what}: expected f32, got {:?}", other.dtype()),
-    };
-    match l.contiguous_offsets() {
-        Some((start, end)) => Ok(&data[start..end]),
-        None => candle_core::bail!("batch norm {what}: tensor is not contiguous"),
-    }
+    tensor_ops::f32_slice("batch norm", s, l, what)
 }
 
 /// The host data of a contiguous f32 tensor.

@@ -17,7 +17,6 @@
 // The kernels take plane geometry as plain integers and index fixed-size register blocks.
 #![allow(clippy::too_many_arguments, clippy::needless_range_loop)]
 
-use candle_core::backend::BackendStorage;
 use candle_core::{CpuStorage, CustomOp2, DType, Layout, Result, Shape, Tensor};
 use rayon::prelude::*;
 
@@ -154,14 +153,7 @@ struct DepthwiseBwdWeight {
 }
 
 fn f32_slice<'a>(s: &'a CpuStorage, l: &Layout, what: &str) -> Result<&'a [f32]> {
-    let data = match s {
-        CpuStorage::F32(v) => v.as_slice(),
-        other => candle_core::bail!("depthwise conv {what}: expected f32, got {:?}", other.dtype()),
-    };
-    match l.contiguous_offsets() {
-        Some((start, end)) => Ok(&data[start..end]),
-        None => candle_core::bail!("depthwise conv {what}: tensor is not contiguous"),
-    }
+    tensor_ops::f32_slice("depthwise conv", s, l, what)
 }
 /// A plane zero-padded (or cropped) so that a correlation needs no bounds checks:
 /// `padded[r, c] = src[r - top, c - left]`, zero outside `src`; `ph x pw` values.

@@ -21,7 +21,7 @@
 use candle_core::{CpuStorage, CustomOp2, DType, Device, Layout, Shape, Tensor, bail};
 use rayon::prelude::*;
 
-use crate::cpu::f32_slice;
+use tensor_ops::f32_slice;
 
 /// Bytes of im2col columns per slab of rows (forward and input gradient).
 const SLAB_BYTES: usize = 16 << 20;

@@ -10,8 +10,6 @@ pub mod anchors;
 pub mod coder;
 /// The RPN's 3x3 convolution as a CPU custom op that rebuilds its im2col columns in backward.
 pub mod conv3x3;
-/// CPU storage access shared by the custom ops.
-mod cpu;
 /// The crate's error type.
 pub mod error;
 /// The whole head: `OrientedHead`, `HeadConfig`, targets, losses, detections.

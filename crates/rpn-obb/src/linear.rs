@@ -50,7 +50,7 @@ impl CustomOp2 for LinearGrad {
         let y = self.y.contiguous()?;
         let (storage, layout) = y.storage_and_layout();
         let candle_core::Storage::Cpu(cpu) = &*storage else { bail!("linear: the product is not on the CPU") };
-        let data = crate::cpu::f32_slice("linear", cpu, layout, "the product")?.to_vec();
+        let data = tensor_ops::f32_slice("linear", cpu, layout, "the product")?.to_vec();
         Ok((CpuStorage::F32(data), y.shape().clone()))
     }
 

@@ -24,8 +24,8 @@
 use candle_core::{CpuStorage, CustomOp2, DType, Layout, Shape, Tensor, bail};
 use rayon::prelude::*;
 
-use crate::cpu::f32_slice;
 use serde::{Deserialize, Serialize};
+use tensor_ops::f32_slice;
 
 /// Settings of the rotated RoI pooler.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]

@@ -12,7 +12,8 @@
 //! give the input gradient as the upstream gradient itself (no copy) and sum the bias and
 //! weight gradients over contiguous memory.
 //!
-//! On other devices or dtypes both fall back to Candle's graph form (same values).
+//! On other devices or dtypes both fall back to Candle's graph form (same values). [`f32_slice`]
+//! is the CPU-storage accessor every custom op of the model crates reads its operands with.
 //!
 //! ```
 //! use candle_core::{Device, Tensor, Var};
@@ -69,9 +70,9 @@ pub fn shared_weight_matmul(w: &Tensor, x: &Tensor) -> Result<Tensor> {
     x.contiguous()?.apply_op2(&w.contiguous()?, SharedWeightMatmul)
 }
 
-/// The f32 elements of a contiguous CPU storage; `op` and `what` name the op and the operand in
-/// the error.
-fn f32_slice<'a>(op: &str, s: &'a CpuStorage, l: &Layout, what: &str) -> Result<&'a [f32]> {
+/// The f32 elements of a contiguous CPU storage, for a custom op's `cpu_fwd`; `op` and `what`
+/// name the op and the operand in the error. The one such accessor of the model crates.
+pub fn f32_slice<'a>(op: &str, s: &'a CpuStorage, l: &Layout, what: &str) -> Result<&'a [f32]> {
     let Some((start, end)) = l.contiguous_offsets() else { bail!("{op}: {what} is not contiguous") };
     match s {
         CpuStorage::F32(v) => Ok(&v[start..end]),
