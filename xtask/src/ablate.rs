@@ -347,12 +347,20 @@ fn run_cell(bin: &Path, plan: &Plan, prepared: &Path, base: &Value, cell: &Cell)
     std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
     let s = |p: &Path| p.to_string_lossy().into_owned();
     let (run_s, data_s) = (s(&run), s(prepared));
+    // The runs side by side share the cores.
+    let threads = crate::threads_per_run(plan.jobs);
     if !run.join("summary.json").exists() {
         if run.join("last.json").exists() {
-            crate::radfuse_logged(bin, &["train", "--data", &data_s, "--out", &run_s, "--resume", "--quiet"], &log)?;
+            crate::radfuse_logged(
+                bin,
+                &["--threads", &threads, "train", "--data", &data_s, "--out", &run_s, "--resume", "--quiet"],
+                &log,
+            )?;
         } else {
             let seed = cell.seed.to_string();
             let mut args: Vec<String> = [
+                "--threads",
+                &threads,
                 "train",
                 "--data",
                 &data_s,
@@ -382,7 +390,7 @@ fn run_cell(bin: &Path, plan: &Plan, prepared: &Path, base: &Value, cell: &Cell)
             crate::radfuse_logged(bin, &args.iter().map(String::as_str).collect::<Vec<_>>(), &log)?;
         }
     }
-    let mut args = vec!["eval", "--data", &data_s, "--split", "test", "--checkpoint", &run_s];
+    let mut args = vec!["--threads", &threads, "eval", "--data", &data_s, "--split", "test", "--checkpoint", &run_s];
     let eval_s = s(&eval);
     args.extend(["--out", &eval_s]);
     if eval.exists() {

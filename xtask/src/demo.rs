@@ -93,7 +93,7 @@ pub fn run(args: &[String]) -> Result<()> {
     // (docs/BENCHMARKS.md, session 4). With a share of the cores each: on every core, each
     // run's idle gemm and kernel workers spin against the other run (radar only 13% and mid
     // fusion 6% slower, session 27). Each mode's output goes to target/demo/<mode>.log.
-    let threads = threads_per_run(runs.len());
+    let threads = crate::threads_per_run(runs.len());
     println!(
         "training {} side by side (logs: {}/<mode>.log)",
         runs.iter().map(|r| r.0).collect::<Vec<_>>().join(" and "),
@@ -286,10 +286,4 @@ pub fn run(args: &[String]) -> Result<()> {
 fn last_iteration(run: &Path) -> Option<u64> {
     let text = std::fs::read_to_string(run.join("metrics.jsonl")).ok()?;
     text.lines().rev().find_map(|l| serde_json::from_str::<serde_json::Value>(l).ok()?.get("iteration")?.as_u64())
-}
-
-/// Threads for each of `runs` side-by-side runs: an equal share of the cores, at least one.
-fn threads_per_run(runs: usize) -> String {
-    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
-    (cores / runs.max(1)).max(1).to_string()
 }

@@ -115,6 +115,14 @@ pub fn radfuse_logged(bin: &Path, args: &[&str], log: &Path) -> Result<()> {
         .with_context(|| format!("radfuse {} (output in {})", args.join(" "), log.display()))
 }
 
+/// `radfuse --threads` for each of `runs` side-by-side runs: an equal share of the cores, at
+/// least one. On every core, each run's idle rayon workers spin against the others
+/// (docs/BENCHMARKS.md, session 27); no result depends on the count.
+pub fn threads_per_run(runs: usize) -> String {
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    (cores / runs.max(1)).max(1).to_string()
+}
+
 /// Runs `radfuse` with `args` and returns its standard output.
 pub fn radfuse_output(bin: &Path, args: &[&str]) -> Result<String> {
     println!("$ radfuse {}", args.join(" "));
