@@ -8,9 +8,9 @@
 //! step (biases on `(2, C, 24, 24)` maps and `(1152, C)` rows) that was a tenth of the step's
 //! time, about as much as the backbone's whole forward (docs/BENCHMARKS.md, session 27).
 //! `w.broadcast_matmul(x)` copies the weight once per batch element and sums its gradient the
-//! same way. [`add_bias`] and [`shared_weight_matmul`] compute the same values in one pass,
-//! give the input gradient as the upstream gradient itself (no copy) and sum the bias and
-//! weight gradients over contiguous memory.
+//! same way. [`add_bias`] and [`shared_weight_matmul`] compute the same values without the
+//! broadcast copies, give the input gradient as the upstream gradient itself (no copy) and sum
+//! the bias and weight gradients over contiguous memory.
 //!
 //! On other devices or dtypes both fall back to Candle's graph form (same values). [`f32_slice`]
 //! is the CPU-storage accessor every custom op of the model crates reads its operands with.
