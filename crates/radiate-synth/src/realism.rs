@@ -132,7 +132,7 @@ pub struct StatisticDef {
 pub const RANGE_BANDS_M: [(f64, f64); 5] = [(0.0, 5.0), (5.0, 20.0), (20.0, 40.0), (40.0, 70.0), (70.0, 100.0)];
 
 /// Every statistic the report measures, in report order.
-pub const STATISTICS: [StatisticDef; 36] = [
+pub const STATISTICS: [StatisticDef; 38] = [
     StatisticDef { name: "radar.grey_mean", description: "mean grey inside the 100 m disc" },
     StatisticDef { name: "radar.grey_p50", description: "median grey (the background level)" },
     StatisticDef { name: "radar.grey_p90", description: "90th percentile grey" },
@@ -195,6 +195,14 @@ pub const STATISTICS: [StatisticDef; 36] = [
     StatisticDef {
         name: "radar.object_contrast_p50",
         description: "median over boxes of each box's own mean grey / its surround's (the typical box; the pooled ratio is led by the brightest)",
+    },
+    StatisticDef {
+        name: "radar.object_surround",
+        description: "median over boxes of the mean grey in the box's surround (box doubled, minus the box): the clutter a detector must tell the object from",
+    },
+    StatisticDef {
+        name: "radar.object_context",
+        description: "median over boxes of the mean grey within 7 m of the box centre, outside its surround: the kerbs, walls, hedges and vehicles beside it",
     },
     StatisticDef {
         name: "radar.object_return_offset",
@@ -376,6 +384,9 @@ fn spaced(len: usize, n: usize) -> Vec<usize> {
 const PX_M: f64 = 0.173611;
 /// Radius of the radar image's data disc (px): 576 range bins.
 const DISC_PX: f64 = 576.0;
+/// Radius of an object's context (m): the width of a street's carriageway and footway on
+/// either side of a vehicle in its lane, where kerbs, walls, hedges and parked cars stand.
+const CONTEXT_M: f64 = 7.0;
 
 /// Sums over every measured frame; each statistic is a mean over frames (or over boxes, pixels,
 /// points where that is what it names).
@@ -406,6 +417,10 @@ struct Accumulator {
     around_n: f64,
     /// Each box's inside mean / surround mean.
     box_contrasts: Vec<f64>,
+    /// Each box's surround mean grey.
+    box_surrounds: Vec<f64>,
+    /// Each box's context mean grey (within `CONTEXT_M` of its centre, outside its surround).
+    box_contexts: Vec<f64>,
     /// Each box's return centroid along the line of sight, over its half extent there.
     box_offsets: Vec<f64>,
     objects: f64,
@@ -542,6 +557,24 @@ impl Accumulator {
             }
             self.around_sum += around_sum;
             self.around_n += around_n;
+            // The context: the disc of CONTEXT_M around the centre, less the surround.
+            let r_px = CONTEXT_M / PX_M;
+            let (cx0, cy0) = ((b.cx - r_px).floor().max(0.0) as usize, (b.cy - r_px).floor().max(0.0) as usize);
+            let (cx1, cy1) =
+                (((b.cx + r_px).ceil().max(0.0) as usize).min(w), ((b.cy + r_px).ceil().max(0.0) as usize).min(h));
+            let (mut context_sum, mut context_n) = (0.0, 0.0);
+            for row in cy0..cy1 {
+                for col in cx0..cx1 {
+                    let (px, py) = (col as f64 + 0.5, row as f64 + 0.5);
+                    if (px - b.cx).hypot(py - b.cy) <= r_px && !big.contains(px as f32, py as f32) {
+                        context_sum += img[row * w + col] as f64;
+                        context_n += 1.0;
+                    }
+                }
+            }
+            if context_n > 0.0 {
+                self.box_contexts.push(context_sum / context_n);
+            }
             if inside.is_empty() {
                 continue;
             }
@@ -551,6 +584,7 @@ impl Accumulator {
             self.inside_n += inside.len() as f64;
             if around_n > 0.0 && around_sum > 0.0 {
                 self.box_contrasts.push((inside_sum / inside.len() as f64) / (around_sum / around_n));
+                self.box_surrounds.push(around_sum / around_n);
                 if let Some(f) = return_offset(&inside, &inside_at, &obb, (cx, cy), around_sum / around_n) {
                     self.box_offsets.push(f);
                 }
@@ -736,6 +770,12 @@ impl Accumulator {
             }
             if let Some(m) = median(&mut self.box_contrasts) {
                 put("radar.object_contrast_p50", m);
+            }
+            if let Some(m) = median(&mut self.box_surrounds) {
+                put("radar.object_surround", m);
+            }
+            if let Some(m) = median(&mut self.box_contexts) {
+                put("radar.object_context", m);
             }
             if let Some(m) = median(&mut self.box_offsets) {
                 put("radar.object_return_offset", m);
@@ -1094,6 +1134,8 @@ mod tests {
         assert!((v("radar.object_contrast") - 6.0).abs() < 1e-9, "{}", v("radar.object_contrast"));
         // One box: its own ratio is the pooled one.
         assert!((v("radar.object_contrast_p50") - 6.0).abs() < 1e-9, "{}", v("radar.object_contrast_p50"));
+        assert_eq!(v("radar.object_surround"), 20.0);
+        assert_eq!(v("radar.object_context"), 20.0);
         // A uniformly bright box returns from its centre.
         assert!(v("radar.object_return_offset").abs() < 1e-9, "{}", v("radar.object_return_offset"));
         // Bright: the line (200 px) and the box (200 px); only the line is linear.
