@@ -15,7 +15,7 @@ use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rpn_obb::Obb;
-use rpn_obb::nms::{nms_rotated, nms_rotated_naive};
+use rpn_obb::nms::{nms_rotated, nms_rotated_naive, nms_rotated_top};
 use rpn_obb::roi_align::{RoiAlignConfig, roi_align_rotated, roi_align_rotated_composed};
 
 /// Proposal-like boxes: clusters around 60 objects on a 1152 x 1152 radar image, jittered in
@@ -77,6 +77,12 @@ fn bench_nms(c: &mut Criterion) {
     }
     let (boxes, scores) = proposals(2000, 2);
     g.bench_function("naive/n2000", |b| b.iter(|| nms_rotated_naive(black_box(&boxes), black_box(&scores), 0.7)));
+    // The RPN's training call (`tiny`): 2000 proposals, the first 500 kept, against the full
+    // pass cut to 500 afterwards (main before `nms_rotated_top`).
+    g.bench_function("n2000_then_first500", |b| {
+        b.iter(|| nms_rotated(black_box(&boxes), black_box(&scores), 0.7).into_iter().take(500).collect::<Vec<_>>())
+    });
+    g.bench_function("top500/n2000", |b| b.iter(|| nms_rotated_top(black_box(&boxes), black_box(&scores), 0.7, 500)));
     g.finish();
 }
 

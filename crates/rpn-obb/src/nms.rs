@@ -21,12 +21,23 @@ use coco_eval::obb::iou_rotated;
 /// `boxes` and `scores` have the same length; NaN scores sort last; a box with a non-finite
 /// coordinate never suppresses or is suppressed by another (its IoU is NaN).
 pub fn nms_rotated(boxes: &[Obb], scores: &[f32], iou_threshold: f32) -> Vec<usize> {
+    nms_rotated_top(boxes, scores, iou_threshold, usize::MAX)
+}
+
+/// The first `max_keep` indices of [`nms_rotated`], found without visiting the boxes after the
+/// `max_keep`-th kept one: the greedy pass keeps boxes in score order, so what it keeps later
+/// cannot change what it kept before. The RPN takes 500 (`tiny`; detectron2 2000) of 2000
+/// proposals, and at its IoU 0.7 the full pass keeps about 1,850 of them.
+pub fn nms_rotated_top(boxes: &[Obb], scores: &[f32], iou_threshold: f32, max_keep: usize) -> Vec<usize> {
     assert_eq!(boxes.len(), scores.len(), "nms_rotated: {} boxes but {} scores", boxes.len(), scores.len());
+    if max_keep == 0 {
+        return Vec::new();
+    }
     let order = score_order(scores);
     if iou_threshold <= 0.0 {
-        return greedy_all_pairs(boxes, &order, iou_threshold);
+        return greedy_all_pairs(boxes, &order, iou_threshold, max_keep);
     }
-    greedy_grid(boxes, &order, iou_threshold)
+    greedy_grid(boxes, &order, iou_threshold, max_keep)
 }
 
 /// [`nms_rotated`] separately within each class; kept indices merged in descending score order.
@@ -52,7 +63,7 @@ pub fn batched_nms_rotated(boxes: &[Obb], scores: &[f32], classes: &[u32], iou_t
 /// pair. Kept for tests and the benchmark.
 pub fn nms_rotated_naive(boxes: &[Obb], scores: &[f32], iou_threshold: f32) -> Vec<usize> {
     assert_eq!(boxes.len(), scores.len(), "nms_rotated_naive: {} boxes but {} scores", boxes.len(), scores.len());
-    greedy_all_pairs(boxes, &score_order(scores), iou_threshold)
+    greedy_all_pairs(boxes, &score_order(scores), iou_threshold, usize::MAX)
 }
 
 fn sort_key(s: f32) -> f32 {
@@ -66,7 +77,8 @@ fn score_order(scores: &[f32]) -> Vec<usize> {
     order
 }
 
-fn greedy_all_pairs(boxes: &[Obb], order: &[usize], thr: f32) -> Vec<usize> {
+/// Greedy NMS over every pair, in `order`, stopping at `max_keep` (>= 1) kept boxes.
+fn greedy_all_pairs(boxes: &[Obb], order: &[usize], thr: f32, max_keep: usize) -> Vec<usize> {
     let mut suppressed = vec![false; order.len()];
     let mut keep = Vec::new();
     for k in 0..order.len() {
@@ -75,6 +87,9 @@ fn greedy_all_pairs(boxes: &[Obb], order: &[usize], thr: f32) -> Vec<usize> {
         }
         let i = order[k];
         keep.push(i);
+        if keep.len() == max_keep {
+            break;
+        }
         for m in k + 1..order.len() {
             if !suppressed[m] && iou_rotated(&boxes[i], &boxes[order[m]]) >= thr {
                 suppressed[m] = true;
@@ -85,8 +100,9 @@ fn greedy_all_pairs(boxes: &[Obb], order: &[usize], thr: f32) -> Vec<usize> {
 }
 
 /// Greedy NMS where each kept box only visits the later boxes sharing a grid cell with its
-/// hull, and only computes the exact IoU when the hulls meet.
-fn greedy_grid(boxes: &[Obb], order: &[usize], thr: f32) -> Vec<usize> {
+/// hull, and only computes the exact IoU when the hulls meet; it stops at `max_keep` (>= 1)
+/// kept boxes.
+fn greedy_grid(boxes: &[Obb], order: &[usize], thr: f32, max_keep: usize) -> Vec<usize> {
     let n = order.len();
     // Hulls in visiting order, padded by a hair so that float noise cannot hide a touching pair.
     let hulls: Vec<[f32; 4]> = order
@@ -113,7 +129,7 @@ fn greedy_grid(boxes: &[Obb], order: &[usize], thr: f32) -> Vec<usize> {
     let mut keep = Vec::new();
     if sides.is_empty() {
         // No finite box: nothing can overlap anything.
-        return order.to_vec();
+        return order.iter().copied().take(max_keep).collect();
     }
     // Cell side: the median hull side, enlarged until the grid has at most ~4n cells.
     let mid = sides.len() / 2;
@@ -163,6 +179,9 @@ fn greedy_grid(boxes: &[Obb], order: &[usize], thr: f32) -> Vec<usize> {
             continue;
         }
         keep.push(order[k]);
+        if keep.len() == max_keep {
+            break;
+        }
         if !finite[k] {
             continue;
         }
@@ -353,6 +372,47 @@ mod tests {
                     nms_rotated_naive(&boxes, &scores, thr),
                     "round {round} thr {thr}"
                 );
+            }
+        }
+    }
+
+    /// The first k of the full pass, for k below, at and above the number kept, on both paths
+    /// (grid, and every pair at threshold 0).
+    #[test]
+    fn top_k_is_the_first_k_of_the_full_pass() {
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        // Clusters of near-copies (as an RPN's proposals around an object) among scattered boxes.
+        let centres: Vec<(f32, f32)> =
+            (0..15).map(|_| (rng.random_range(0.0..300.0), rng.random_range(0.0..300.0))).collect();
+        let boxes: Vec<Obb> = (0..400)
+            .map(|i| {
+                if i % 2 == 0 {
+                    let (x, y) = centres[rng.random_range(0..centres.len())];
+                    obb(
+                        x + rng.random_range(-1.5..1.5),
+                        y + rng.random_range(-1.5..1.5),
+                        30.0,
+                        15.0,
+                        rng.random_range(-4.0..4.0),
+                    )
+                } else {
+                    obb(
+                        rng.random_range(0.0..300.0),
+                        rng.random_range(0.0..300.0),
+                        rng.random_range(5.0..40.0),
+                        rng.random_range(5.0..40.0),
+                        rng.random_range(-90.0..90.0),
+                    )
+                }
+            })
+            .collect();
+        let scores: Vec<f32> = (0..boxes.len()).map(|_| rng.random_range(0.0..1.0)).collect();
+        for thr in [0.0, 0.3, 0.7] {
+            let full = nms_rotated(&boxes, &scores, thr);
+            assert!(full.len() > 10 && full.len() < boxes.len() || thr == 0.0, "thr {thr}: {} kept", full.len());
+            for k in [0, 1, 7, full.len() / 2, full.len(), full.len() + 5, usize::MAX] {
+                let want = &full[..k.min(full.len())];
+                assert_eq!(nms_rotated_top(&boxes, &scores, thr, k), want, "thr {thr} k {k}");
             }
         }
     }

@@ -21,7 +21,7 @@ use crate::coder::{BoxCoder, RPN_WEIGHTS};
 use crate::error::{Result, RpnError};
 use crate::loss::{bce_with_logits, smooth_l1};
 use crate::matcher::{LABEL_BG, LABEL_FG, Matcher, iou_pairs_anchors, sample_balanced};
-use crate::nms::nms_rotated;
+use crate::nms::nms_rotated_top;
 use crate::targets::ImageTargets;
 use coco_eval::boxes::clip_to_image;
 use coco_eval::obb::Obb;
@@ -410,8 +410,8 @@ impl Rpn {
                     box_scores.push(scores[i]);
                 }
             }
-            let keep = nms_rotated(&boxes, &box_scores, self.cfg.nms_thresh);
-            all.push(keep.into_iter().take(post).map(|k| Proposal { obb: boxes[k], logit: box_scores[k] }).collect());
+            let keep = nms_rotated_top(&boxes, &box_scores, self.cfg.nms_thresh, post);
+            all.push(keep.into_iter().map(|k| Proposal { obb: boxes[k], logit: box_scores[k] }).collect());
         }
         Ok(all)
     }
