@@ -26,7 +26,8 @@ pub fn nms_rotated(boxes: &[Obb], scores: &[f32], iou_threshold: f32) -> Vec<usi
 
 /// The first `max_keep` indices of [`nms_rotated`], found without visiting the boxes after the
 /// `max_keep`-th kept one: the greedy pass keeps boxes in score order, so what it keeps later
-/// cannot change what it kept before. The RPN takes 500 (`tiny`; detectron2 2000) of 2000
+/// cannot change what it kept before, and the boxes below the last one it needs cannot change
+/// it either. The RPN takes 500 (`tiny`; detectron2 2000) of 2000
 /// proposals, and at its IoU 0.7 the full pass keeps about 1,850 of them.
 pub fn nms_rotated_top(boxes: &[Obb], scores: &[f32], iou_threshold: f32, max_keep: usize) -> Vec<usize> {
     assert_eq!(boxes.len(), scores.len(), "nms_rotated: {} boxes but {} scores", boxes.len(), scores.len());
@@ -37,7 +38,17 @@ pub fn nms_rotated_top(boxes: &[Obb], scores: &[f32], iou_threshold: f32, max_ke
     if iou_threshold <= 0.0 {
         return greedy_all_pairs(boxes, &order, iou_threshold, max_keep);
     }
-    greedy_grid(boxes, &order, iou_threshold, max_keep)
+    // Suppression only runs from higher scores to lower, so the pass over the best `p` boxes
+    // decides those `p` exactly. Start with twice `max_keep` (the grid is then built for that
+    // prefix only) and widen it until `max_keep` boxes are kept or every box is in.
+    let mut p = if max_keep < order.len() / 2 { 2 * max_keep } else { order.len() };
+    loop {
+        let keep = greedy_grid(boxes, &order[..p], iou_threshold, max_keep);
+        if keep.len() == max_keep || p == order.len() {
+            return keep;
+        }
+        p = (2 * p).min(order.len());
+    }
 }
 
 /// [`nms_rotated`] separately within each class; kept indices merged in descending score order.
