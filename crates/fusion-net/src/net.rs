@@ -34,7 +34,7 @@ impl InputBlock {
 
     /// x: (B, C_in, H, W), normalised. Returns (B, C, H/s, W/s).
     pub fn forward_t(&self, x: &Tensor, train: bool) -> Result<Tensor> {
-        let out = self.conv.forward(x)?.relu()?;
+        let out = tensor_ops::relu(&self.conv.forward(x)?)?;
         let out = self.bn.forward_t(&out, train)?;
         assert_eq!(out.dim(1)?, self.cout, "input block: output {:?}", out.dims());
         Ok(out)
@@ -76,7 +76,7 @@ impl Block1Unit {
         let h = self.bn.forward_t(&self.pw.forward(x)?, train)?;
         let d = self.dw.forward_dilated(&h, 1)?;
         let d = if self.residual { (d + h)? } else { d };
-        d.relu()
+        tensor_ops::relu(&d)
     }
 }
 
@@ -111,7 +111,7 @@ impl Block2Unit {
         let h = self.bn.forward_t(&self.pw1.forward(x)?, train)?;
         let d = self.dw.forward_dilated(&h, 1)?;
         let d = if self.residual { (d + h)? } else { d };
-        self.pw2.forward(&d)?.relu()
+        tensor_ops::relu(&self.pw2.forward(&d)?)
     }
 }
 
@@ -202,7 +202,7 @@ impl PfsUnit {
         };
         let merged = if self.residual { (merged + h)? } else { merged };
         let merged = self.bn2.forward_t(&merged, train)?;
-        self.pw2.forward(&merged)?.relu()
+        tensor_ops::relu(&self.pw2.forward(&merged)?)
     }
 }
 
@@ -258,7 +258,7 @@ impl AttentionGate {
     pub fn alpha(&self, x_r: &Tensor, x_l: &Tensor) -> Result<Tensor> {
         assert_eq!(x_r.dims(), x_l.dims(), "attention gate: radar {:?} vs lidar {:?}", x_r.dims(), x_l.dims());
         check_channels("attention gate", x_r, self.channels)?;
-        let q = (self.w_r.forward(x_r)? + self.w_l.forward(x_l)?)?.relu()?;
+        let q = tensor_ops::relu(&(self.w_r.forward(x_r)? + self.w_l.forward(x_l)?)?)?;
         candle_nn::ops::sigmoid(&self.psi.forward(&q)?)
     }
 

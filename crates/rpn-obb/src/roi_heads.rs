@@ -274,7 +274,7 @@ impl BoxHead {
             self.in_dim
         );
         for fc in &self.fcs {
-            x = crate::linear::linear(fc, &x)?.relu()?;
+            x = tensor_ops::relu(&crate::linear::linear(fc, &x)?)?;
         }
         Ok((crate::linear::linear(&self.cls_score, &x)?, crate::linear::linear(&self.bbox_pred, &x)?))
     }

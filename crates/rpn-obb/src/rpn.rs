@@ -226,7 +226,7 @@ impl RpnHead {
         let expected = self.conv.weight().dim(1)?;
         assert_eq!(c, expected, "RpnHead: features have {c} channels, the head was built for {expected}");
         let a = self.num_anchors;
-        let rows = conv3x3_rows(features, self.conv.weight(), self.conv.bias())?.relu()?;
+        let rows = tensor_ops::relu(&conv3x3_rows(features, self.conv.weight(), self.conv.bias())?)?;
         let c_out = rows.dim(1)?;
         let ow = self.objectness_w.reshape((a, c_out))?;
         let logits = tensor_ops::add_bias(&rows.matmul(&ow.t()?)?, &self.objectness_b, 1)?.reshape((b, h * w * a))?;

@@ -1,6 +1,6 @@
 //! Criterion benchmarks of the shared ops against Candle's graph form they replace: forward and
-//! backward of a channel bias on a `tiny` training step's map and rows, and of the batch-2 1x1
-//! convolution's product (`cargo bench -p tensor-ops`; docs/BENCHMARKS.md).
+//! backward of a channel bias on a `tiny` training step's map and rows, of the batch-2 1x1
+//! convolution's product and of ReLU (`cargo bench -p tensor-ops`; docs/BENCHMARKS.md).
 
 use candle_core::{Device, Tensor, Var};
 use criterion::{Criterion, criterion_group, criterion_main};
@@ -48,6 +48,19 @@ fn fwd_bwd(c: &mut Criterion) {
                     .backward()
                     .unwrap()
             })
+        });
+    }
+    g.finish();
+
+    let mut g = c.benchmark_group("relu_fwd_bwd");
+    // A block's map at batch 2 and 384x384 crops, and the box head's fc1 output (256 RoIs).
+    for (name, shape) in [("map_2x128x24x24", vec![2, 128, 24, 24]), ("rows_256x256", vec![256, 256])] {
+        let x = Var::from_tensor(&Tensor::randn(0f32, 1.0, shape.as_slice(), &dev).unwrap()).unwrap();
+        g.bench_function(format!("{name}/candle_relu"), |b| {
+            b.iter(|| x.as_tensor().relu().unwrap().sum_all().unwrap().backward().unwrap())
+        });
+        g.bench_function(format!("{name}/relu"), |b| {
+            b.iter(|| tensor_ops::relu(x.as_tensor()).unwrap().sum_all().unwrap().backward().unwrap())
         });
     }
     g.finish();

@@ -1,6 +1,7 @@
 //! Candle custom ops that the backbone (fusion-net) and the detection head (rpn-obb) share: a
-//! bias added along one dimension, and a weight shared by every batch element times a batch
-//! of matrices (the 1x1 convolution), each with a backward that Candle's graph form makes slow.
+//! bias added along one dimension, a weight shared by every batch element times a batch of
+//! matrices (the 1x1 convolution) and ReLU, each with a backward that Candle's graph form makes
+//! slow.
 //!
 //! Candle 0.11's graph form of `x.broadcast_add(bias)` keeps a full-size broadcast copy node,
 //! and its backward sums the gradient over the broadcast dimensions with a generic strided
@@ -68,6 +69,17 @@ pub fn shared_weight_matmul(w: &Tensor, x: &Tensor) -> Result<Tensor> {
         return w.broadcast_matmul(x);
     }
     x.contiguous()?.apply_op2(&w.contiguous()?, SharedWeightMatmul)
+}
+
+/// `max(x, 0)`, as Candle's `Tensor::relu`, with the same gradient (`grad * (x >= 0)`) in one
+/// pass. Candle's backward of `relu` builds it from four full-size ops (a zero tensor, a
+/// comparison, a dtype cast and a product). Any shape; on other devices or dtypes it is
+/// Candle's `relu`.
+pub fn relu(x: &Tensor) -> Result<Tensor> {
+    if !(x.device().is_cpu() && x.dtype() == DType::F32) {
+        return x.relu();
+    }
+    x.contiguous()?.apply_op1(Relu)
 }
 
 /// The f32 elements of a contiguous CPU storage, for a custom op's `cpu_fwd`; `op` and `what`
@@ -170,6 +182,33 @@ fn channel_sums(g: &[f32], c: usize, inner: usize) -> Vec<f32> {
     acc.into_iter().map(|a| a as f32).collect()
 }
 
+/// `x -> max(x, 0)`.
+struct Relu;
+
+impl candle_core::CustomOp1 for Relu {
+    fn name(&self) -> &'static str {
+        "relu"
+    }
+
+    fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> Result<(CpuStorage, Shape)> {
+        let x = f32_slice("relu", s, l, "input")?;
+        Ok((CpuStorage::F32(x.iter().map(|&v| v.max(0.0)).collect()), l.shape().clone()))
+    }
+
+    fn bwd(&self, x: &Tensor, _res: &Tensor, grad: &Tensor) -> Result<Option<Tensor>> {
+        let x = x.detach().contiguous()?;
+        let (storage, layout) = x.storage_and_layout();
+        let Storage::Cpu(cpu) = &*storage else { bail!("relu: the input is not on the CPU") };
+        let xs = f32_slice("relu", cpu, layout, "input")?;
+        // Candle's arithmetic: the upstream gradient times 1.0 or 0.0 (so a NaN or infinite
+        // gradient stays NaN where the input is negative, as in Candle).
+        let dx = with_host(grad, "relu", "the gradient", |g| {
+            g.iter().zip(xs).map(|(&g, &v)| g * if v >= 0.0 { 1.0 } else { 0.0 }).collect::<Vec<f32>>()
+        })?;
+        Ok(Some(Tensor::from_vec(dx, x.shape(), x.device())?))
+    }
+}
+
 /// `(x (B, K, N), w (M, K)) -> (B, M, N)`, `out[b] = w x[b]`.
 struct SharedWeightMatmul;
 
@@ -241,6 +280,29 @@ mod tests {
                 assert!(d < 1e-4, "d{what}, {shape:?} dim {dim}: {d}");
             }
         }
+    }
+
+    /// Values and gradient bit for bit Candle's `relu`, exact zeros (gradient 1 there, as
+    /// Candle's `x >= 0`) and a transposed (strided) input included.
+    #[test]
+    fn relu_equals_candles_relu_bit_for_bit() {
+        let dev = Device::Cpu;
+        let mut values = Tensor::randn(0f32, 1.0, (6, 35), &dev).unwrap().to_vec2::<f32>().unwrap();
+        values[0][..5].fill(0.0);
+        values[1][3] = -0.0;
+        let x = Var::from_tensor(&Tensor::new(values, &dev).unwrap()).unwrap();
+        let up = Tensor::randn(0f32, 1.0, (35, 6), &dev).unwrap();
+        let strided = x.as_tensor().t().unwrap();
+        let reference = strided.relu().unwrap();
+        let ours = relu(&strided).unwrap();
+        let bits = |t: &Tensor| -> Vec<u32> {
+            t.flatten_all().unwrap().to_vec1::<f32>().unwrap().into_iter().map(f32::to_bits).collect()
+        };
+        assert_eq!(bits(&ours), bits(&reference));
+        let g_ref = (&reference * &up).unwrap().sum_all().unwrap().backward().unwrap();
+        let g = (&ours * &up).unwrap().sum_all().unwrap().backward().unwrap();
+        assert_eq!(bits(g.get(x.as_tensor()).unwrap()), bits(g_ref.get(x.as_tensor()).unwrap()));
+        assert_eq!(g.get(x.as_tensor()).unwrap().to_vec2::<f32>().unwrap()[0][0], up.to_vec2::<f32>().unwrap()[0][0]);
     }
 
     #[test]
