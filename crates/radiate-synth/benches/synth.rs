@@ -1,11 +1,15 @@
 //! The synthetic generator's hot kernels against the slow paths they replace: polar ->
 //! Cartesian resampling through the lookup table vs per-pixel sqrt/atan2, and `%.5g` Lidar CSV
-//! number formatting by hand vs through `format!`.
+//! number formatting by hand vs through `format!`, and the range and azimuth convolutions of the
+//! radar field in register blocks vs tap by tap (bit-identical outputs).
 
 use std::hint::black_box;
 
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
-use radiate_synth::kernels::{CartesianLut, g5_via_format, push_g5, resample_direct};
+use radiate_synth::kernels::{
+    AZIMUTHS, CartesianLut, RANGE_BINS, convolve_azimuth, convolve_azimuth_taps, convolve_range,
+    convolve_range_columns, g5_via_format, push_g5, resample_direct,
+};
 
 /// A deterministic pseudo-random polar image, 576 rows x 400 columns.
 fn polar() -> Vec<u8> {
@@ -62,6 +66,35 @@ fn bench(c: &mut Criterion) {
             out
         })
     });
+    group.finish();
+
+    // A complex field of the radar's polar size and kernels of the generator's lengths (25 range
+    // taps, 51 azimuth taps); the values do not matter to the speed.
+    let re: Vec<f64> = coords().iter().cycle().take(RANGE_BINS * AZIMUTHS).copied().collect();
+    let im: Vec<f64> = re.iter().rev().copied().collect();
+    let range_h: Vec<f64> = (0..25).map(|k| 1.0 / (1.0 + (k as f64 - 12.0).abs())).collect();
+    let azimuth_h: Vec<f64> = (0..51).map(|k| 1.0 / (1.0 + (k as f64 - 25.0).abs())).collect();
+    let mut group = c.benchmark_group("synth_convolve");
+    group.throughput(Throughput::Elements((RANGE_BINS * AZIMUTHS) as u64));
+    type Convolve = fn(&mut [f64], &mut [f64], &[f64]);
+    let cases: [(&str, Convolve, &[f64]); 4] = [
+        ("range_blocked", convolve_range, &range_h),
+        ("range_columns", convolve_range_columns, &range_h),
+        ("azimuth_blocked", convolve_azimuth, &azimuth_h),
+        ("azimuth_taps", convolve_azimuth_taps, &azimuth_h),
+    ];
+    for (name, f, h) in cases {
+        group.bench_function(name, |b| {
+            b.iter_batched(
+                || (re.clone(), im.clone()),
+                |(mut r, mut i)| {
+                    f(&mut r, &mut i, black_box(h));
+                    (r, i)
+                },
+                criterion::BatchSize::LargeInput,
+            )
+        });
+    }
     group.finish();
 }
 

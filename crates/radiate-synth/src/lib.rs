@@ -28,7 +28,10 @@ pub use weather::Weather;
 /// The generator's hot kernels next to the slow paths they replace, public for the criterion
 /// bench (`benches/synth.rs`) and for tests.
 pub mod kernels {
-    pub use super::radar::{CartesianLut, resample_direct};
+    pub use super::radar::{
+        AZIMUTHS, CartesianLut, RANGE_BINS, convolve_azimuth, convolve_azimuth_taps, convolve_range,
+        convolve_range_columns, resample_direct,
+    };
     pub use super::writer::{g5_via_format, push_g5};
 }
 

@@ -436,7 +436,39 @@ fn taps(h: &[f64], re: &[f64], im: &[f64]) -> (f64, f64) {
 
 /// Convolves every azimuth column of a complex field (`re`, `im`: `RANGE_BINS` x `AZIMUTHS`,
 /// row-major) with the amplitude kernel `h` (centred; zero beyond the first and last bins).
-fn convolve_range(re: &mut [f64], im: &mut [f64], h: &[f64]) {
+///
+/// Row by row: each output row accumulates `h[k]` times the input row `k - half` away, for
+/// every column at once (contiguous, vectorised), in the tap order of [`taps`], so every value is
+/// bit for bit that of the column-by-column form ([`convolve_range_columns`], 3-4x slower: a
+/// strided walk and a serial sum per output).
+pub fn convolve_range(re: &mut [f64], im: &mut [f64], h: &[f64]) {
+    let half = h.len() / 2;
+    for field in [re, im] {
+        let mut padded = vec![0f64; (RANGE_BINS + 2 * half) * AZIMUTHS];
+        padded[half * AZIMUTHS..(half + RANGE_BINS) * AZIMUTHS].copy_from_slice(field);
+        for (b, out) in field.chunks_exact_mut(AZIMUTHS).enumerate() {
+            for (j, out) in out.chunks_exact_mut(LANES).enumerate() {
+                let mut acc = [0f64; LANES];
+                for (k, &w) in h.iter().enumerate() {
+                    let at = (b + k) * AZIMUTHS + j * LANES;
+                    for (a, &x) in acc.iter_mut().zip(&padded[at..at + LANES]) {
+                        *a += w * x;
+                    }
+                }
+                out.copy_from_slice(&acc);
+            }
+        }
+    }
+}
+
+/// Outputs per register block of the convolutions: 16 accumulators stay in registers over all the
+/// taps (`AZIMUTHS` is a multiple of it).
+const LANES: usize = 16;
+const _: () = assert!(AZIMUTHS % LANES == 0);
+
+/// [`convolve_range`] column by column through [`taps`]: the slow path it replaces, kept as
+/// its reference (tests, `cargo bench -p radiate-synth`).
+pub fn convolve_range_columns(re: &mut [f64], im: &mut [f64], h: &[f64]) {
     let half = h.len() / 2;
     let mut col_re = vec![0f64; RANGE_BINS + 2 * half];
     let mut col_im = vec![0f64; RANGE_BINS + 2 * half];
@@ -455,7 +487,41 @@ fn convolve_range(re: &mut [f64], im: &mut [f64], h: &[f64]) {
 
 /// Circular convolution of every range row of a complex field with the amplitude kernel `h`
 /// (centred); rows that are zero stay zero.
-fn convolve_azimuth(re: &mut [f64], im: &mut [f64], h: &[f64]) {
+///
+/// Each row accumulates tap by tap over all its azimuths at once (vectorised), in the order of
+/// [`taps`]: bit for bit the output-by-output form ([`convolve_azimuth_taps`]), whose serial sum
+/// per output waits on the latency of every add.
+pub fn convolve_azimuth(re: &mut [f64], im: &mut [f64], h: &[f64]) {
+    let half = h.len() / 2;
+    let mut ext = vec![0f64; AZIMUTHS + 2 * half];
+    for b in 0..RANGE_BINS {
+        let row = b * AZIMUTHS..(b + 1) * AZIMUTHS;
+        if re[row.clone()].iter().chain(&im[row.clone()]).all(|&v| v == 0.0) {
+            continue;
+        }
+        for field in [&mut *re, &mut *im] {
+            let out = &mut field[row.clone()];
+            // The row wrapped by `half` on either side (circular in azimuth).
+            ext[..half].copy_from_slice(&out[AZIMUTHS - half..]);
+            ext[half..half + AZIMUTHS].copy_from_slice(out);
+            ext[half + AZIMUTHS..].copy_from_slice(&out[..half]);
+            for (j, out) in out.chunks_exact_mut(LANES).enumerate() {
+                let mut acc = [0f64; LANES];
+                for (k, &w) in h.iter().enumerate() {
+                    let at = j * LANES + k;
+                    for (a, &x) in acc.iter_mut().zip(&ext[at..at + LANES]) {
+                        *a += w * x;
+                    }
+                }
+                out.copy_from_slice(&acc);
+            }
+        }
+    }
+}
+
+/// [`convolve_azimuth`] output by output through [`taps`]: the slow path it replaces, kept as
+/// its reference (tests, `cargo bench -p radiate-synth`).
+pub fn convolve_azimuth_taps(re: &mut [f64], im: &mut [f64], h: &[f64]) {
     let half = h.len() / 2;
     let mut ext_re = vec![0f64; AZIMUTHS + 2 * half];
     let mut ext_im = vec![0f64; AZIMUTHS + 2 * half];
@@ -668,6 +734,51 @@ mod tests {
         let slow = resample_direct(&polar);
         let worst = fast.iter().zip(&slow).map(|(a, b)| (*a as i32 - *b as i32).abs()).max().unwrap();
         assert!(worst <= 1, "LUT and direct resampling differ by {worst} grey levels");
+    }
+
+    /// A complex field of pseudo-random values (LCG), with every 7th range row zero (the rows
+    /// the azimuth convolution skips).
+    fn field(seed: u64) -> (Vec<f64>, Vec<f64>) {
+        let mut state = seed;
+        let mut next = || {
+            state = state.wrapping_mul(6_364_136_223_846_793_005).wrapping_add(1_442_695_040_888_963_407);
+            ((state >> 11) as f64 / (1u64 << 53) as f64) - 0.5
+        };
+        let n = RANGE_BINS * AZIMUTHS;
+        let (mut re, mut im): (Vec<f64>, Vec<f64>) = (0..n).map(|_| (next(), next())).unzip();
+        for b in (0..RANGE_BINS).step_by(7) {
+            re[b * AZIMUTHS..(b + 1) * AZIMUTHS].fill(0.0);
+            im[b * AZIMUTHS..(b + 1) * AZIMUTHS].fill(0.0);
+        }
+        (re, im)
+    }
+
+    #[test]
+    fn blocked_convolutions_equal_the_tap_by_tap_forms_bit_for_bit() {
+        let kernels = [
+            amplitude_kernel(&range_kernel()),
+            amplitude_kernel(&azimuth_kernel()),
+            NOISE_AZIMUTH.to_vec(),
+            vec![0.5, -0.25, 1.0],
+        ];
+        for (k, h) in kernels.iter().enumerate() {
+            let (re, im) = field(k as u64 + 1);
+            let (mut fast_re, mut fast_im, mut slow_re, mut slow_im) = (re.clone(), im.clone(), re.clone(), im);
+            convolve_range(&mut fast_re, &mut fast_im, h);
+            convolve_range_columns(&mut slow_re, &mut slow_im, h);
+            assert!(fast_re.iter().zip(&slow_re).all(|(a, b)| a.to_bits() == b.to_bits()), "range, kernel {k}");
+            assert!(fast_im.iter().zip(&slow_im).all(|(a, b)| a.to_bits() == b.to_bits()), "range, kernel {k}");
+            convolve_azimuth(&mut fast_re, &mut fast_im, h);
+            convolve_azimuth_taps(&mut slow_re, &mut slow_im, h);
+            assert!(fast_re.iter().zip(&slow_re).all(|(a, b)| a.to_bits() == b.to_bits()), "azimuth, kernel {k}");
+            assert!(fast_im.iter().zip(&slow_im).all(|(a, b)| a.to_bits() == b.to_bits()), "azimuth, kernel {k}");
+        }
+        // The convolutions did something: a row zeroed above stays zero, the others change.
+        let (re, mut im) = field(9);
+        let mut out = re.clone();
+        convolve_azimuth(&mut out, &mut im, &kernels[1]);
+        assert!(out[..AZIMUTHS].iter().all(|&v| v == 0.0));
+        assert!(out[AZIMUTHS..2 * AZIMUTHS] != re[AZIMUTHS..2 * AZIMUTHS]);
     }
 
     #[test]

@@ -16,24 +16,32 @@ pub(crate) enum Shape {
 /// A prism: a footprint extruded from `z0` to `z1` metres above the ground.
 #[derive(Debug, Clone, Copy)]
 pub(crate) struct Solid {
+    /// Fixed once built ([`Solid::new`] caches its bounding radius).
     pub shape: Shape,
     pub z0: f64,
     pub z1: f64,
     pub material: Material,
     /// Per-object factor on the material's returns (paint, shape, size variations).
     pub reflect: f64,
+    /// Radius of the bounding circle, computed once: [`cast`] asks for it for every solid on
+    /// every ray (a `hypot` each time was 8% of `radfuse synth`).
+    bound_r: f64,
 }
 
 impl Solid {
     pub(crate) fn new(shape: Shape, z0: f64, z1: f64, material: Material, reflect: f64) -> Self {
-        Solid { shape, z0, z1, material, reflect }
+        let bound_r = match shape {
+            Shape::Rect { half_len, half_wid, .. } => half_len.hypot(half_wid),
+            Shape::Disc { r, .. } => r,
+        };
+        Solid { shape, z0, z1, material, reflect, bound_r }
     }
 
     /// Centre and radius of a bounding circle.
+    #[inline]
     pub(crate) fn bound(&self) -> ([f64; 2], f64) {
         match self.shape {
-            Shape::Rect { c, half_len, half_wid, .. } => (c, half_len.hypot(half_wid)),
-            Shape::Disc { c, r } => (c, r),
+            Shape::Rect { c, .. } | Shape::Disc { c, .. } => (c, self.bound_r),
         }
     }
 

@@ -96,10 +96,15 @@ pub(crate) fn build_ground(roads: &[Road], ego: &Ego, duration: f64, sidewalk: f
     let ny = ((hi[1] - lo[1]) / GROUND_CELL).ceil() as usize;
     let far = 40.0f32;
     let mut edge = vec![far; nx * ny];
-    // Paint each road: for each centreline sample, the cells within `far` of the kerb.
+    // Paint each road: for each centreline sample, the cells within `far` of the kerb. A cell
+    // keeps the minimum over samples, which no order changes: every 8th sample goes first, so
+    // that in the full pass most cells are already nearer than the sample at hand and a squared
+    // distance rules them out before the costly `hypot` (the 1 mm slack keeps that test
+    // conservative: the raster is bit for bit that of `hypot` on every cell and sample).
     for road in roads {
         let (s_lo, s_hi) = road.path.s_range();
         let paint_r = road.half_width + far as f64;
+        let mut samples = Vec::new();
         let mut s = s_lo;
         while s <= s_hi {
             let (c, _) = road.path.at(s, 0.0);
@@ -107,6 +112,9 @@ pub(crate) fn build_ground(roads: &[Road], ego: &Ego, duration: f64, sidewalk: f
             if c[0] < lo[0] - paint_r || c[0] > hi[0] + paint_r || c[1] < lo[1] - paint_r || c[1] > hi[1] + paint_r {
                 continue;
             }
+            samples.push(c);
+        }
+        for &c in samples.iter().step_by(8).chain(&samples) {
             let ix0 = (((c[0] - paint_r - lo[0]) / GROUND_CELL).floor().max(0.0)) as usize;
             let ix1 = (((c[0] + paint_r - lo[0]) / GROUND_CELL).ceil().max(0.0) as usize).min(nx);
             let iy0 = (((c[1] - paint_r - lo[1]) / GROUND_CELL).floor().max(0.0)) as usize;
@@ -115,8 +123,13 @@ pub(crate) fn build_ground(roads: &[Road], ego: &Ego, duration: f64, sidewalk: f
                 let y = lo[1] + (iy as f64 + 0.5) * GROUND_CELL;
                 for ix in ix0..ix1 {
                     let x = lo[0] + (ix as f64 + 0.5) * GROUND_CELL;
-                    let d = ((x - c[0]).hypot(y - c[1]) - road.half_width) as f32;
                     let cell = &mut edge[iy * nx + ix];
+                    let (dx, dy) = (x - c[0], y - c[1]);
+                    let reach = *cell as f64 + road.half_width + 1e-3;
+                    if reach > 0.0 && dx * dx + dy * dy > reach * reach {
+                        continue;
+                    }
+                    let d = (dx.hypot(dy) - road.half_width) as f32;
                     if d < *cell {
                         *cell = d;
                     }

@@ -121,3 +121,49 @@ fn traffic_and_clutter_factors_scale_the_world() {
     assert!(tracks_hi > tracks_lo, "traffic x4: {tracks_lo} -> {tracks_hi} tracks");
     assert!(solids_hi > solids_lo, "clutter x4: {solids_lo} -> {solids_hi} solids");
 }
+
+#[test]
+fn the_kerb_raster_is_the_plain_minimum_over_centreline_samples() {
+    // The raster of `build_ground` (every 8th sample first, squared distances ruling out cells
+    // before `hypot`) against the direct form: every sample, every cell of its square, `hypot`.
+    let mut rng = ChaCha8Rng::seed_from_u64(3);
+    let world = build(Scenario::Junction, RoadKind::Junction, 7.5, Domain::neutral(), &mut rng);
+    let mut rng = ChaCha8Rng::seed_from_u64(4);
+    let curved = build(Scenario::Suburban, RoadKind::Curve, 7.5, Domain::neutral(), &mut rng);
+    for world in [world, curved] {
+        let g = &world.ground;
+        let far = 40.0f32;
+        let mut edge = vec![far; g.nx * g.ny];
+        for road in &world.roads {
+            let (s_lo, s_hi) = road.path.s_range();
+            let paint_r = road.half_width + far as f64;
+            let (lo, hi) = g.extent();
+            let mut s = s_lo;
+            while s <= s_hi {
+                let (c, _) = road.path.at(s, 0.0);
+                s += GROUND_CELL;
+                if c[0] < lo[0] - paint_r || c[0] > hi[0] + paint_r || c[1] < lo[1] - paint_r || c[1] > hi[1] + paint_r
+                {
+                    continue;
+                }
+                let ix0 = (((c[0] - paint_r - lo[0]) / GROUND_CELL).floor().max(0.0)) as usize;
+                let ix1 = (((c[0] + paint_r - lo[0]) / GROUND_CELL).ceil().max(0.0) as usize).min(g.nx);
+                let iy0 = (((c[1] - paint_r - lo[1]) / GROUND_CELL).floor().max(0.0)) as usize;
+                let iy1 = (((c[1] + paint_r - lo[1]) / GROUND_CELL).ceil().max(0.0) as usize).min(g.ny);
+                for iy in iy0..iy1 {
+                    let y = lo[1] + (iy as f64 + 0.5) * GROUND_CELL;
+                    for ix in ix0..ix1 {
+                        let x = lo[0] + (ix as f64 + 0.5) * GROUND_CELL;
+                        let d = ((x - c[0]).hypot(y - c[1]) - road.half_width) as f32;
+                        let cell = &mut edge[iy * g.nx + ix];
+                        *cell = cell.min(d);
+                    }
+                }
+            }
+        }
+        assert_eq!(edge.len(), g.edge.len());
+        let differ = edge.iter().zip(&g.edge).filter(|(a, b)| a.to_bits() != b.to_bits()).count();
+        assert_eq!(differ, 0, "{differ} of {} cells differ", edge.len());
+        assert!(g.edge.iter().any(|&d| d < 0.0) && g.edge.contains(&far), "a carriageway and open ground");
+    }
+}
