@@ -193,7 +193,7 @@ fn trace(
             Ground::Kerb => KERB_SIGMA,
             Ground::Pavement => 0.4,
             Ground::Verge => VERGE_SIGMA * tex,
-        } * ground_texture(q);
+        } * world.ground.grain(q);
         let grazing = (10.0 / r_mid.max(2.0)).min(2.0);
         profile[b] += sigma * grazing * ground_el[b] * trans;
         trans *= step_att;
@@ -334,18 +334,6 @@ const KERB_SIGMA: f64 = 10.0;
 /// moderate clutter between the speckle and the structures (`radar.grey_p90` 46 real, 43
 /// synthetic before; `radar.bright_fraction` 0.032 against 0.022).
 const VERGE_SIGMA: f64 = 12.0;
-
-/// Texture of the ground clutter, fixed in the world per 0.5 m cell: Exp(1), unit mean. Times
-/// the per-pixel speckle of [`to_grey`], the ground's return is K-distributed with shape 1, the
-/// compound model of textured clutter (Jakeman and Pusey, IEEE Trans. Antennas Propag. 1976;
-/// Ward, Electronics Letters 1981); the real sample's background measures nu ~0.8
-/// (`radar.speckle_k_shape`), pure speckle would have none.
-fn ground_texture(q: [f64; 2]) -> f64 {
-    let (i, j) = ((q[0] * 2.0).floor() as i64 as u64, (q[1] * 2.0).floor() as i64 as u64);
-    let h = crate::splitmix(i ^ j.rotate_left(32) ^ 0x6772_6f75_6e64);
-    let u = ((h >> 11) as f64 + 0.5) / (1u64 << 53) as f64;
-    -u.ln()
-}
 
 /// Range point response, power sigma in bins (~0.43 m FWHM): the FMCW range FFT's windowed main
 /// lobe spreads a point target over neighbouring bins. 1.05 bins is the width whose speckle

@@ -23,6 +23,14 @@ pub(crate) struct GroundMap {
     pub(crate) tex: Vec<f32>,
     /// Pavement width beyond the kerb (m).
     pub sidewalk: f64,
+    /// [`grain_cell`] of every world-aligned 0.5 m cell that overlaps the raster: the radar asks
+    /// for it at every range bin of every sub-ray (its `ln` was 6% of `radfuse synth`).
+    grain: Vec<f64>,
+    /// World cell indices (`floor(2 x)`, `floor(2 y)`) of `grain[0]`, and its columns and rows.
+    grain_i0: i64,
+    grain_j0: i64,
+    grain_ni: usize,
+    grain_nj: usize,
 }
 
 /// Cell size of the [`GroundMap`] (m).
@@ -55,6 +63,19 @@ impl GroundMap {
     /// Signed distance to the nearest kerb (m; negative on a carriageway; far = large).
     pub(crate) fn edge(&self, p: [f64; 2]) -> f64 {
         self.index(p).map_or(1e3, |k| self.edge[k] as f64)
+    }
+
+    /// [`grain_cell`] of the world-aligned 0.5 m cell holding `q`, from the table where the
+    /// raster has it.
+    #[inline]
+    pub(crate) fn grain(&self, q: [f64; 2]) -> f64 {
+        let (i, j) = ((q[0] * 2.0).floor() as i64, (q[1] * 2.0).floor() as i64);
+        let (di, dj) = (i - self.grain_i0, j - self.grain_j0);
+        if di >= 0 && dj >= 0 && (di as usize) < self.grain_ni && (dj as usize) < self.grain_nj {
+            self.grain[dj as usize * self.grain_ni + di as usize]
+        } else {
+            grain_cell(i, j)
+        }
     }
 
     /// Surface kind and texture factor (mean ~1) at a point.
@@ -139,7 +160,31 @@ pub(crate) fn build_ground(roads: &[Road], ego: &Ego, duration: f64, sidewalk: f
     }
     // Texture: two octaves of value noise (8 m and 2 m), log-normal-ish, mean ~1.
     let tex = value_noise(nx, ny, rng);
-    GroundMap { x0: lo[0], y0: lo[1], nx, ny, edge, tex, sidewalk }
+    // The radar's grain over every world cell the raster touches.
+    let (grain_i0, grain_j0) = ((lo[0] * 2.0).floor() as i64, (lo[1] * 2.0).floor() as i64);
+    let grain_ni = ((lo[0] + nx as f64 * GROUND_CELL) * 2.0).floor() as i64 - grain_i0 + 1;
+    let grain_nj = ((lo[1] + ny as f64 * GROUND_CELL) * 2.0).floor() as i64 - grain_j0 + 1;
+    let (grain_ni, grain_nj) = (grain_ni.max(0) as usize, grain_nj.max(0) as usize);
+    let mut grain = Vec::with_capacity(grain_ni * grain_nj);
+    for dj in 0..grain_nj as i64 {
+        for di in 0..grain_ni as i64 {
+            grain.push(grain_cell(grain_i0 + di, grain_j0 + dj));
+        }
+    }
+    GroundMap { x0: lo[0], y0: lo[1], nx, ny, edge, tex, sidewalk, grain, grain_i0, grain_j0, grain_ni, grain_nj }
+}
+
+/// Radar texture of the ground clutter, fixed in the world per 0.5 m cell (`i = floor(2 x)`,
+/// `j = floor(2 y)`): Exp(1), unit mean. Times the per-pixel speckle of the radar model, the
+/// ground's return is K-distributed with shape 1, the compound model of textured clutter
+/// (Jakeman and Pusey, IEEE Trans. Antennas Propag. 1976; Ward, Electronics Letters 1981); the
+/// real sample's background measures nu ~0.8 (`radar.speckle_k_shape`), pure speckle would have
+/// none.
+pub(crate) fn grain_cell(i: i64, j: i64) -> f64 {
+    let (i, j) = (i as u64, j as u64);
+    let h = crate::splitmix(i ^ j.rotate_left(32) ^ 0x6772_6f75_6e64);
+    let u = ((h >> 11) as f64 + 0.5) / (1u64 << 53) as f64;
+    -u.ln()
 }
 
 /// A positive noise texture over an `nx` x `ny` raster of [`GROUND_CELL`] cells.

@@ -167,3 +167,23 @@ fn the_kerb_raster_is_the_plain_minimum_over_centreline_samples() {
         assert!(g.edge.iter().any(|&d| d < 0.0) && g.edge.contains(&far), "a carriageway and open ground");
     }
 }
+
+#[test]
+fn the_grain_table_holds_the_grain_of_its_cells() {
+    let mut rng = ChaCha8Rng::seed_from_u64(5);
+    let world = build(Scenario::City, RoadKind::Straight, 2.0, Domain::neutral(), &mut rng);
+    let (lo, hi) = world.ground.extent();
+    let mut state = 11u64;
+    let mut unit = || {
+        state = crate::splitmix(state);
+        (state >> 11) as f64 / (1u64 << 53) as f64
+    };
+    for k in 0..20_000 {
+        // Inside the raster, and (one in four) up to 30 m beyond it, where the table has no cell.
+        let pad = if k % 4 == 0 { 30.0 } else { 0.0 };
+        let q =
+            [lo[0] - pad + unit() * (hi[0] - lo[0] + 2.0 * pad), lo[1] - pad + unit() * (hi[1] - lo[1] + 2.0 * pad)];
+        let want = grain_cell((q[0] * 2.0).floor() as i64, (q[1] * 2.0).floor() as i64);
+        assert_eq!(world.ground.grain(q).to_bits(), want.to_bits(), "at {q:?}");
+    }
+}
