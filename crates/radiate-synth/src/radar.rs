@@ -427,24 +427,16 @@ fn taps(h: &[f64], re: &[f64], im: &[f64]) -> (f64, f64) {
 ///
 /// Row by row: each output row accumulates `h[k]` times the input row `k - half` away, for
 /// every column at once (contiguous, vectorised), in the tap order of [`taps`], so every value is
-/// bit for bit that of the column-by-column form ([`convolve_range_columns`], 3-4x slower: a
-/// strided walk and a serial sum per output).
+/// bit for bit that of the column-by-column form ([`convolve_range_columns`], 1.4x slower in
+/// `cargo bench -p radiate-synth`: a strided walk and a serial sum per output).
 pub fn convolve_range(re: &mut [f64], im: &mut [f64], h: &[f64]) {
     let half = h.len() / 2;
+    // Zero rows above and below; the middle is refilled with each field in turn.
+    let mut padded = vec![0f64; (RANGE_BINS + 2 * half) * AZIMUTHS];
     for field in [re, im] {
-        let mut padded = vec![0f64; (RANGE_BINS + 2 * half) * AZIMUTHS];
         padded[half * AZIMUTHS..(half + RANGE_BINS) * AZIMUTHS].copy_from_slice(field);
         for (b, out) in field.chunks_exact_mut(AZIMUTHS).enumerate() {
-            for (j, out) in out.chunks_exact_mut(LANES).enumerate() {
-                let mut acc = [0f64; LANES];
-                for (k, &w) in h.iter().enumerate() {
-                    let at = (b + k) * AZIMUTHS + j * LANES;
-                    for (a, &x) in acc.iter_mut().zip(&padded[at..at + LANES]) {
-                        *a += w * x;
-                    }
-                }
-                out.copy_from_slice(&acc);
-            }
+            fir_blocks(h, &padded, b * AZIMUTHS, AZIMUTHS, out);
         }
     }
 }
@@ -453,6 +445,23 @@ pub fn convolve_range(re: &mut [f64], im: &mut [f64], h: &[f64]) {
 /// taps (`AZIMUTHS` is a multiple of it).
 const LANES: usize = 16;
 const _: () = assert!(AZIMUTHS % LANES == 0);
+
+/// `out[a] = sum_k h[k] * src[base + k * stride + a]` for every `a`, the sum in tap order from
+/// 0.0 (the order of [`taps`]), `LANES` outputs at a time in registers. `stride` is one row of
+/// the field for the range convolution and one azimuth for the azimuth one.
+#[inline]
+fn fir_blocks(h: &[f64], src: &[f64], base: usize, stride: usize, out: &mut [f64]) {
+    for (j, out) in out.chunks_exact_mut(LANES).enumerate() {
+        let mut acc = [0f64; LANES];
+        for (k, &w) in h.iter().enumerate() {
+            let at = base + k * stride + j * LANES;
+            for (a, &x) in acc.iter_mut().zip(&src[at..at + LANES]) {
+                *a += w * x;
+            }
+        }
+        out.copy_from_slice(&acc);
+    }
+}
 
 /// [`convolve_range`] column by column through [`taps`]: the slow path it replaces, kept as
 /// its reference (tests, `cargo bench -p radiate-synth`).
@@ -493,16 +502,7 @@ pub fn convolve_azimuth(re: &mut [f64], im: &mut [f64], h: &[f64]) {
             ext[..half].copy_from_slice(&out[AZIMUTHS - half..]);
             ext[half..half + AZIMUTHS].copy_from_slice(out);
             ext[half + AZIMUTHS..].copy_from_slice(&out[..half]);
-            for (j, out) in out.chunks_exact_mut(LANES).enumerate() {
-                let mut acc = [0f64; LANES];
-                for (k, &w) in h.iter().enumerate() {
-                    let at = j * LANES + k;
-                    for (a, &x) in acc.iter_mut().zip(&ext[at..at + LANES]) {
-                        *a += w * x;
-                    }
-                }
-                out.copy_from_slice(&acc);
-            }
+            fir_blocks(h, &ext, 0, 1, out);
         }
     }
 }
