@@ -78,6 +78,14 @@ pub fn run(args: &[String]) -> Result<()> {
     let fog_config = crate::workspace_root().join("xtask").join("demo-fog.toml").to_string_lossy().into_owned();
     crate::radfuse(&bin, &["prepare", "--radiate", &radiate, "--out", &foggy, "--config", &fog_config])?;
 
+    // Transfer: the models, trained on synthetic sequences only, on the vendored real RADIATE
+    // frames (fog_6_0, crates/radiate-io/tests/fixtures/tiny_foggy; no real frame is used in
+    // training). Issue 18's check; docs/SYNTHETIC.md. Prepared now so that each mode evaluates
+    // on it as soon as it is trained.
+    let real_seq = crate::workspace_root().join("crates/radiate-io/tests/fixtures/tiny_foggy");
+    let real_prep = p("prepared-real");
+    crate::radfuse(&bin, &["prepare", "--radiate", &real_seq.to_string_lossy(), "--out", &real_prep])?;
+
     let mut runs = vec![("mid", "run-fusion")];
     if !opts.fusion_only {
         runs.push(("radar_only", "run-radar"));
@@ -94,18 +102,30 @@ pub fn run(args: &[String]) -> Result<()> {
     // run's idle gemm and kernel workers spin against the other run (radar only 13% and mid
     // fusion 6% slower, session 27). Each mode's output goes to target/demo/<mode>.log.
     let threads = crate::threads_per_run(runs.len());
+    // A mode's evaluations (after its training) take the share of the cores of the modes still
+    // busy: the last one evaluates on all of them instead of leaving the others idle. No result
+    // depends on the thread count (docs/BENCHMARKS.md, session 27).
+    let busy = std::sync::atomic::AtomicUsize::new(runs.len());
     println!(
         "training {} side by side (logs: {}/<mode>.log)",
         runs.iter().map(|r| r.0).collect::<Vec<_>>().join(" and "),
         out.display()
     );
-    let results: Vec<(String, f64, serde_json::Value)> = std::thread::scope(|scope| -> Result<_> {
+    let results: Vec<(String, f64, serde_json::Value, serde_json::Value)> = std::thread::scope(|scope| -> Result<_> {
         let handles: Vec<_> = runs
             .iter()
             .map(|&(fusion, name)| {
-                let (bin, config, prepared, foggy, p, schedule, threads) =
-                    (&bin, &config, &prepared, &foggy, &p, &schedule, &threads);
-                scope.spawn(move || -> Result<(String, f64, serde_json::Value)> {
+                let (bin, config, prepared, foggy, p, schedule, threads, busy, real_prep) =
+                    (&bin, &config, &prepared, &foggy, &p, &schedule, &threads, &busy, &real_prep);
+                scope.spawn(move || -> Result<(String, f64, serde_json::Value, serde_json::Value)> {
+                    // Whatever happens in this mode, it is no longer busy when the thread ends.
+                    struct Done<'a>(&'a std::sync::atomic::AtomicUsize);
+                    impl Drop for Done<'_> {
+                        fn drop(&mut self) {
+                            self.0.fetch_sub(1, std::sync::atomic::Ordering::SeqCst);
+                        }
+                    }
+                    let _done = Done(busy);
                     let run = p(name);
                     let log = std::path::PathBuf::from(p(&format!("{fusion}.log")));
                     let t = Instant::now();
@@ -133,12 +153,13 @@ pub fn run(args: &[String]) -> Result<()> {
                     crate::radfuse_logged(bin, &train, &log)?;
                     let train_seconds = t.elapsed().as_secs_f64();
                     println!("{fusion}: trained in {train_seconds:.0} s");
+                    let eval_threads = crate::threads_per_run(busy.load(std::sync::atomic::Ordering::SeqCst));
                     let eval_dir = p(&format!("eval-{fusion}"));
                     crate::radfuse_logged(
                         bin,
                         &[
                             "--threads",
-                            threads,
+                            &eval_threads,
                             "eval",
                             "--data",
                             prepared,
@@ -152,7 +173,16 @@ pub fn run(args: &[String]) -> Result<()> {
                         &log,
                     )?;
                     let metrics: serde_json::Value = crate::read_json(&Path::new(&eval_dir).join("metrics.json"))?;
-                    Ok((fusion.to_string(), train_seconds, metrics))
+                    let eval_threads = crate::threads_per_run(busy.load(std::sync::atomic::Ordering::SeqCst));
+                    let real = real_sample_eval(
+                        bin,
+                        &eval_threads,
+                        real_prep,
+                        &p(name),
+                        &p(&format!("eval-real-{fusion}")),
+                        &log,
+                    )?;
+                    Ok((fusion.to_string(), train_seconds, metrics, real))
                 })
             })
             .collect();
@@ -166,8 +196,12 @@ pub fn run(args: &[String]) -> Result<()> {
             }
             let progress: Vec<String> = runs
                 .iter()
-                .filter_map(|(fusion, name)| {
+                .zip(&handles)
+                .filter_map(|((fusion, name), handle)| {
                     let run = out.join(name);
+                    if handle.is_finished() {
+                        return Some(format!("{fusion} done"));
+                    }
                     if run.join("summary.json").exists() {
                         return Some(format!("{fusion} evaluating"));
                     }
@@ -193,42 +227,14 @@ pub fn run(args: &[String]) -> Result<()> {
         ],
     )?;
 
-    // Transfer: the models, trained on synthetic sequences only, on the vendored real RADIATE
-    // frames (fog_6_0, crates/radiate-io/tests/fixtures/tiny_foggy; no real frame is used in
-    // training). Issue 18's check; docs/SYNTHETIC.md.
-    let real_seq = crate::workspace_root().join("crates/radiate-io/tests/fixtures/tiny_foggy");
-    let real_prep = p("prepared-real");
-    crate::radfuse(&bin, &["prepare", "--radiate", &real_seq.to_string_lossy(), "--out", &real_prep])?;
     let mut real_sample = serde_json::Map::new();
-    for &(fusion, name) in &runs {
-        let eval_dir = p(&format!("eval-real-{fusion}"));
-        crate::radfuse(
-            &bin,
-            &["eval", "--data", &real_prep, "--split", "test", "--checkpoint", &p(name), "--out", &eval_dir],
-        )?;
-        let dir = Path::new(&eval_dir);
-        let metrics = crate::read_json(&dir.join("metrics.json"))?;
-        let detections = crate::read_json(&dir.join("detections.json"))?;
-        let gt = crate::read_json(&dir.join("gt.json"))?;
-        let frames = metrics["frames"].as_f64().unwrap_or(f64::NAN);
-        let confident = detections
-            .as_array()
-            .map_or(0, |d| d.iter().filter(|d| d["score"].as_f64().is_some_and(|s| s >= 0.5)).count());
-        real_sample.insert(
-            fusion.to_string(),
-            serde_json::json!({
-                "ap50": metrics["ap50"],
-                "stats": metrics["stats"],
-                "frames": metrics["frames"],
-                "gt_boxes": gt["annotations"].as_array().map_or(0, Vec::len),
-                "detections_ge_0_5_per_frame": confident as f64 / frames,
-            }),
-        );
+    for (fusion, _, _, real) in &results {
+        real_sample.insert(fusion.clone(), real.clone());
     }
 
     let mut report = serde_json::Map::new();
     report.insert("real_sample".into(), serde_json::Value::Object(real_sample.clone()));
-    let (_, fusion_seconds, fusion_metrics) = &results[0];
+    let (_, fusion_seconds, fusion_metrics, _) = &results[0];
     report.insert("ap50".into(), fusion_metrics["ap50"].clone());
     report.insert("stats".into(), fusion_metrics["stats"].clone());
     report.insert("training_seconds".into(), serde_json::json!(fusion_seconds));
@@ -239,7 +245,7 @@ pub fn run(args: &[String]) -> Result<()> {
     report.insert("iterations".into(), iterations.clone());
     report.insert("fusion".into(), serde_json::json!("mid"));
     let mut modes = serde_json::Map::new();
-    for (fusion, secs, m) in &results {
+    for (fusion, secs, m, _) in &results {
         modes.insert(
             fusion.clone(),
             serde_json::json!({
@@ -255,7 +261,7 @@ pub fn run(args: &[String]) -> Result<()> {
 
     println!("\nradfuse demo: tiny detector, {iterations} iterations, synthetic RADIATE test split (rotated COCO)");
     println!("{:<12} {:>8} {:>8} {:>10} {:>10}", "fusion", "AP", "AP50", "fog AP50", "train s");
-    for (fusion, secs, m) in &results {
+    for (fusion, secs, m, _) in &results {
         let fog = m["per_weather"]["fog"]["ap50"].as_f64().map_or("-".to_string(), |v| format!("{v:.4}"));
         println!(
             "{:<12} {:>8.4} {:>8.4} {:>10} {:>10.0}",
@@ -286,4 +292,48 @@ pub fn run(args: &[String]) -> Result<()> {
 fn last_iteration(run: &Path) -> Option<u64> {
     let text = std::fs::read_to_string(run.join("metrics.jsonl")).ok()?;
     text.lines().rev().find_map(|l| serde_json::from_str::<serde_json::Value>(l).ok()?.get("iteration")?.as_u64())
+}
+
+/// Evaluates the run in `run_dir` on the prepared real sample (the transfer check) into
+/// `eval_dir`, and returns its line of the report: AP50, the COCO stats, the number of real
+/// boxes and the detections per frame at score >= 0.5.
+fn real_sample_eval(
+    bin: &Path,
+    threads: &str,
+    real_prep: &str,
+    run_dir: &str,
+    eval_dir: &str,
+    log: &Path,
+) -> Result<serde_json::Value> {
+    crate::radfuse_logged(
+        bin,
+        &[
+            "--threads",
+            threads,
+            "eval",
+            "--data",
+            real_prep,
+            "--split",
+            "test",
+            "--checkpoint",
+            run_dir,
+            "--out",
+            eval_dir,
+        ],
+        log,
+    )?;
+    let dir = Path::new(eval_dir);
+    let metrics = crate::read_json(&dir.join("metrics.json"))?;
+    let detections = crate::read_json(&dir.join("detections.json"))?;
+    let gt = crate::read_json(&dir.join("gt.json"))?;
+    let frames = metrics["frames"].as_f64().unwrap_or(f64::NAN);
+    let confident =
+        detections.as_array().map_or(0, |d| d.iter().filter(|d| d["score"].as_f64().is_some_and(|s| s >= 0.5)).count());
+    Ok(serde_json::json!({
+        "ap50": metrics["ap50"],
+        "stats": metrics["stats"],
+        "frames": metrics["frames"],
+        "gt_boxes": gt["annotations"].as_array().map_or(0, Vec::len),
+        "detections_ge_0_5_per_frame": confident as f64 / frames,
+    }))
 }
