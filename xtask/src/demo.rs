@@ -178,7 +178,7 @@ pub fn run(args: &[String]) -> Result<()> {
                         bin,
                         &eval_threads,
                         real_prep,
-                        &p(name),
+                        &run,
                         &p(&format!("eval-real-{fusion}")),
                         &log,
                     )?;
