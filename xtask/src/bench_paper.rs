@@ -203,6 +203,15 @@ pub fn run(args: &[String]) -> Result<()> {
         r.insert("torch_tiny_train_s_per_iter".into(), json!(ms / 1000.0));
     }
 
+    // The matmul rate read again at the end: the machine's state can move during the run, and
+    // every ratio above is against the first read.
+    let end: Value = serde_json::from_str(&crate::radfuse_output(
+        &bin,
+        &["model", "--config", "paper", "--json", "--measure-matmul"],
+    )?)
+    .context("radfuse model --json")?;
+    r.insert("matmul_gflops_end".into(), json!(num(&end, "matmul_gflops")?));
+
     let doc = Value::Object(r);
     std::fs::write(out.join("..").join("paper.json"), serde_json::to_vec_pretty(&doc)?)?;
     print_table(&doc);
@@ -253,7 +262,10 @@ fn print_table(d: &Value) {
     let matmul = f("matmul_gflops").unwrap_or(f64::NAN);
     let infer_limit = f("paper_infer_gflop").map(|g| g / matmul);
     let train_limit = f("paper_train_gflop_batch1").map(|g| g / matmul);
-    println!("matmul {matmul:.1} GFLOP/s");
+    match f("matmul_gflops_end") {
+        Some(end) => println!("matmul {matmul:.1} GFLOP/s at the start, {end:.1} at the end (limits use the start)"),
+        None => println!("matmul {matmul:.1} GFLOP/s"),
+    }
     println!("{:<28} {:>10} {:>10} {:>10} {:>10}", "", "radfuse", "limit", "x limit", "torch");
     let row = |name: &str, ours: Option<f64>, limit: Option<f64>, torch: Option<f64>| {
         let ratio = ours.zip(limit).map(|(a, b)| a / b);

@@ -116,6 +116,11 @@ pub struct FusionNetConfig {
     /// (`crate::recompute`). Same results, less memory, more compute (CPU only; a radfuse
     /// option, not the paper's). Off by default.
     pub recompute: bool,
+    /// With `recompute`, recompute the units' 1x1 convolutions too. Off by default: the first
+    /// forward keeps their products (two maps per unit) and backward replays them, so the
+    /// recomputation reruns only the BatchNorms, depthwise convolutions and element-wise ops
+    /// (`crate::recompute`). On: the least memory, at the cost of the products' FLOPs again.
+    pub recompute_products: bool,
 }
 
 /// Input size and normalisation.
@@ -233,6 +238,7 @@ impl Default for FusionNetConfig {
             bn_eps: 1e-5,
             bn_momentum: 0.1,
             recompute: false,
+            recompute_products: false,
         }
     }
 }

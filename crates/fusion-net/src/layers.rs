@@ -16,7 +16,9 @@ use crate::depthwise::{DepthwiseGeometry, depthwise_conv2d};
 /// (B, C_out, H, W). Candle's conv2d backward is a scalar transposed convolution on CPU; the
 /// matmul's backward is two more matmuls (docs/BENCHMARKS.md, `conv1x1_fwd_bwd`). The product
 /// and the bias are `tensor_ops`' ops, whose backward sums the weight and bias gradients over
-/// contiguous memory (Candle's broadcast forms sum them with a strided reduction).
+/// contiguous memory (Candle's broadcast forms sum them with a strided reduction). Inside a
+/// recomputed unit the product is kept in the first forward and replayed in the recomputation
+/// (`crate::recompute`).
 pub fn conv1x1_matmul(x: &Tensor, weight: &Tensor, bias: Option<&Tensor>) -> Result<Tensor> {
     let (b, cin, h, w) = x.dims4()?;
     let (cout, wcin, one_h, one_w) = weight.dims4()?;
@@ -27,11 +29,21 @@ pub fn conv1x1_matmul(x: &Tensor, weight: &Tensor, bias: Option<&Tensor>) -> Res
         x.dims()
     );
     let w2 = weight.reshape((cout, cin))?;
-    let out = if b == 1 {
-        w2.matmul(&x.reshape((cin, h * w))?)?.reshape((1, cout, h, w))?
-    } else {
-        tensor_ops::shared_weight_matmul(&w2, &x.reshape((b, cin, h * w))?)?.reshape((b, cout, h, w))?
+    let x3 = x.reshape((b, cin, h * w))?;
+    let out = match crate::recompute::kept_product()? {
+        // A recomputation replays the product its unit's first forward kept.
+        Some(product) => tensor_ops::replayed_matmul(&w2, &x3, &product)?,
+        None => {
+            let out = if b == 1 {
+                w2.matmul(&x.reshape((cin, h * w))?)?.unsqueeze(0)?
+            } else {
+                tensor_ops::shared_weight_matmul(&w2, &x3)?
+            };
+            crate::recompute::keep_product(&out);
+            out
+        }
     };
+    let out = out.reshape((b, cout, h, w))?;
     match bias {
         Some(bias) => tensor_ops::add_bias(&out, bias, 1),
         None => Ok(out),

@@ -280,6 +280,8 @@ pub struct Branch {
     block2: Vec<Block2Unit>,
     pfs: Vec<PfsUnit>,
     recompute: bool,
+    /// With `recompute`: keep the 1x1 products for the recomputation (`!recompute_products`).
+    keep_products: bool,
 }
 
 impl Branch {
@@ -302,7 +304,7 @@ impl Branch {
             pfs.push(PfsUnit::new(c, cfg, vb.pp("pfs").pp(i))?);
             c = cfg.pfs.out_channels;
         }
-        Ok(Self { input, block1, block2, pfs, recompute: cfg.recompute })
+        Ok(Self { input, block1, block2, pfs, recompute: cfg.recompute, keep_products: !cfg.recompute_products })
     }
 
     /// x: (B, C_in, H, W), normalised. Returns block I's output (B, C1, H/s, W/s).
@@ -318,7 +320,11 @@ impl Branch {
     pub fn stage2(&self, x: &Tensor, train: bool) -> Result<Tensor> {
         let mut x = x.clone();
         for unit in &self.block2 {
-            x = if train && self.recompute { checkpoint(unit, &x)? } else { unit.forward_t(&x, train)? };
+            x = if train && self.recompute {
+                checkpoint(unit, &x, self.keep_products)?
+            } else {
+                unit.forward_t(&x, train)?
+            };
         }
         Ok(x)
     }
@@ -327,7 +333,11 @@ impl Branch {
     pub fn stage3(&self, x: &Tensor, train: bool) -> Result<Tensor> {
         let mut x = x.clone();
         for unit in &self.pfs {
-            x = if train && self.recompute { checkpoint(unit, &x)? } else { unit.forward_t(&x, train)? };
+            x = if train && self.recompute {
+                checkpoint(unit, &x, self.keep_products)?
+            } else {
+                unit.forward_t(&x, train)?
+            };
         }
         Ok(x)
     }

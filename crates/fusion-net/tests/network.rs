@@ -228,26 +228,43 @@ fn gate_maps_are_the_mid_gates_and_absent_elsewhere() {
 
 /// Recomputation (`recompute = true`) gives the same outputs, the same gradient for every
 /// trainable variable and the same BatchNorm running statistics as the plain forward, on a net
-/// with the same weights, for the plain, residual and concatenating-PFS variants.
+/// with the same weights, for the plain, residual and concatenating-PFS variants, with the 1x1
+/// products kept and replayed (the default) and recomputed (`recompute_products`), at batch 2
+/// and at batch 1 (where the 1x1 convolution is Candle's matmul).
 #[test]
 fn recomputation_gives_the_same_gradients_and_statistics() {
-    for (residual, merge) in [(false, PfsMerge::Sum), (true, PfsMerge::Sum), (false, PfsMerge::Concat)] {
+    let cases = [
+        (false, PfsMerge::Sum, false, 2),
+        (true, PfsMerge::Sum, false, 2),
+        (false, PfsMerge::Concat, false, 2),
+        (false, PfsMerge::Sum, true, 2),
+        (false, PfsMerge::Concat, true, 1),
+        (true, PfsMerge::Sum, false, 1),
+    ];
+    for (residual, merge, recompute_products, batch) in cases {
         let mut cfg = test_config(Fusion::Mid);
         cfg.residual = residual;
         cfg.pfs.merge = merge;
         let (plain_map, plain) = build(&cfg);
-        let (ckpt_map, ckpt) = build(&FusionNetConfig { recompute: true, ..cfg.clone() });
+        let (ckpt_map, ckpt) = build(&FusionNetConfig { recompute: true, recompute_products, ..cfg.clone() });
         for (name, var) in ckpt_map.data().lock().unwrap().iter() {
             var.set(plain_map.data().lock().unwrap()[name].as_tensor()).unwrap();
         }
-        let (radar, bev) = inputs(2, 64, 64);
-        let weight = Tensor::rand(-1f32, 1f32, (2, 24, 4, 4), &Device::Cpu).unwrap();
+        let (radar, bev) = inputs(batch, 64, 64);
+        let weight = Tensor::rand(-1f32, 1f32, (batch, 24, 4, 4), &Device::Cpu).unwrap();
         let run = |net: &FusionNet| {
             let out = net.forward_t(&radar, Some(&bev), true).unwrap();
             let grads = (&out * &weight).unwrap().sum_all().unwrap().backward().unwrap();
             (out, grads)
         };
-        let ((out_a, grads_a), (out_b, grads_b)) = (run(&plain), run(&ckpt));
+        let (out_a, grads_a) = run(&plain);
+        let replayed = fusion_net::recompute::replayed_products();
+        let (out_b, grads_b) = run(&ckpt);
+        // Two 1x1 products per block-II unit and two (three with the concatenating merge) per
+        // PFS unit, in both branches, replayed unless `recompute_products`.
+        let per_pfs = if merge == PfsMerge::Concat { 3 } else { 2 };
+        let expected = if recompute_products { 0 } else { 2 * (2 * cfg.block2.depth + per_pfs * cfg.pfs.depth) };
+        assert_eq!(fusion_net::recompute::replayed_products() - replayed, expected, "products replayed");
         let diff = |a: &Tensor, b: &Tensor| {
             (a - b).unwrap().abs().unwrap().flatten_all().unwrap().max(0).unwrap().to_scalar::<f32>().unwrap()
         };

@@ -1,7 +1,8 @@
 //! Candle custom ops that the backbone (fusion-net) and the detection head (rpn-obb) share: a
 //! bias added along one dimension, a weight shared by every batch element times a batch of
 //! matrices (the 1x1 convolution) and ReLU, each with a backward that Candle's graph form makes
-//! slow.
+//! slow; and that product replayed from a kept value ([`replayed_matmul`], for activation
+//! recomputation).
 //!
 //! Candle 0.11's graph form of `x.broadcast_add(bias)` keeps a full-size broadcast copy node,
 //! and its backward sums the gradient over the broadcast dimensions with a generic strided
@@ -69,6 +70,33 @@ pub fn shared_weight_matmul(w: &Tensor, x: &Tensor) -> Result<Tensor> {
         return w.broadcast_matmul(x);
     }
     x.contiguous()?.apply_op2(&w.contiguous()?, SharedWeightMatmul)
+}
+
+/// A product `w x[b]` already computed: `product` `(B, M, N)` holds [`shared_weight_matmul`]'s
+/// value for `w` `(M, K)` and `x` `(B, K, N)` (kept by an earlier forward of the same operands).
+/// Returns a copy of `product` as the output of a matmul node on `(x, w)`, whose backward is the
+/// matmul's: `dx[b] = w^T dy[b]`, `dw = sum_b dy[b] x[b]^T`. For `B = 1` both are the products
+/// Candle's backward of `w.matmul(x[0])` forms, so the gradients equal that path's too.
+/// Activation recomputation uses it to rebuild a unit's graph without running its large
+/// products again. CPU and f32 only (the only place recomputation runs).
+pub fn replayed_matmul(w: &Tensor, x: &Tensor, product: &Tensor) -> Result<Tensor> {
+    let (m, k) = w.dims2()?;
+    let (b, xk, n) = x.dims3()?;
+    if xk != k {
+        bail!("replayed_matmul: weight {:?} does not fit input {:?}", w.dims(), x.dims());
+    }
+    if product.dims() != [b, m, n] {
+        bail!(
+            "replayed_matmul: kept product {:?} is not the ({b}, {m}, {n}) of weight {:?} times input {:?}",
+            product.dims(),
+            w.dims(),
+            x.dims()
+        );
+    }
+    if !(x.device().is_cpu() && x.dtype() == DType::F32 && w.dtype() == DType::F32 && product.dtype() == DType::F32) {
+        bail!("replayed_matmul: CPU f32 operands only");
+    }
+    x.contiguous()?.apply_op2(&w.contiguous()?, ReplayedMatmul { product: product.detach().contiguous()? })
 }
 
 /// `max(x, 0)`, as Candle's `Tensor::relu`, with the same gradient (`grad * (x >= 0)`) in one
@@ -247,6 +275,34 @@ impl CustomOp2 for SharedWeightMatmul {
     }
 }
 
+/// `(x (B, K, N), w (M, K)) -> product`, with [`SharedWeightMatmul`]'s backward.
+struct ReplayedMatmul {
+    product: Tensor,
+}
+
+impl CustomOp2 for ReplayedMatmul {
+    fn name(&self) -> &'static str {
+        "replayed-matmul"
+    }
+
+    fn cpu_fwd(&self, _s1: &CpuStorage, _l1: &Layout, _s2: &CpuStorage, _l2: &Layout) -> Result<(CpuStorage, Shape)> {
+        let values = with_host(&self.product, "replayed_matmul", "the kept product", <[f32]>::to_vec)?;
+        Ok((CpuStorage::F32(values), self.product.shape().clone()))
+    }
+
+    fn bwd(&self, x: &Tensor, w: &Tensor, res: &Tensor, grad: &Tensor) -> Result<(Option<Tensor>, Option<Tensor>)> {
+        if x.dim(0)? != 1 {
+            return SharedWeightMatmul.bwd(x, w, res, grad);
+        }
+        // Candle's backward of `w.matmul(x0)`: `dx0 = w^T dy0` (the weight transposed in place)
+        // and `dw = dy0 x0^T`.
+        let (g, x0, w) = (grad.detach().get(0)?, x.detach().get(0)?, w.detach());
+        let dx = w.t()?.matmul(&g)?.unsqueeze(0)?;
+        let dw = g.matmul(&x0.t()?)?;
+        Ok((Some(dx), Some(dw)))
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use candle_core::{Device, Var};
@@ -332,5 +388,39 @@ mod tests {
                 assert!(d < 1e-4, "d{what} at {b}x{m}x{k}x{n}: {d}");
             }
         }
+    }
+
+    /// The replayed product gives the kept values and the gradients of the product it replays:
+    /// bit for bit Candle's `w.matmul(x0)` at batch 1 and [`shared_weight_matmul`] at batch 3.
+    /// A kept product of the wrong shape is refused.
+    #[test]
+    fn replayed_matmul_has_the_products_gradients() {
+        let dev = Device::Cpu;
+        let bits = |t: &Tensor| -> Vec<u32> {
+            t.flatten_all().unwrap().to_vec1::<f32>().unwrap().into_iter().map(f32::to_bits).collect()
+        };
+        for (b, m, k, n) in [(1, 7, 6, 33), (3, 7, 6, 33)] {
+            let x = Var::from_tensor(&Tensor::randn(0f32, 1.0, (b, k, n), &dev).unwrap()).unwrap();
+            let w = Var::from_tensor(&Tensor::randn(0f32, 1.0, (m, k), &dev).unwrap()).unwrap();
+            let up = Tensor::randn(0f32, 1.0, (b, m, n), &dev).unwrap();
+            let reference = if b == 1 {
+                w.as_tensor().matmul(&x.as_tensor().get(0).unwrap()).unwrap().unsqueeze(0).unwrap()
+            } else {
+                shared_weight_matmul(w.as_tensor(), x.as_tensor()).unwrap()
+            };
+            let replayed = replayed_matmul(w.as_tensor(), x.as_tensor(), &reference.detach()).unwrap();
+            assert_eq!(bits(&replayed), bits(&reference), "values at batch {b}");
+            let g_ref = (&reference * &up).unwrap().sum_all().unwrap().backward().unwrap();
+            let g = (&replayed * &up).unwrap().sum_all().unwrap().backward().unwrap();
+            for (what, v) in [("x", &x), ("w", &w)] {
+                let (a, r) = (g.get(v.as_tensor()).unwrap(), g_ref.get(v.as_tensor()).unwrap());
+                assert_eq!(bits(a), bits(r), "d{what} at batch {b}");
+            }
+        }
+        let (w, x) =
+            (Tensor::zeros((4, 3), DType::F32, &dev).unwrap(), Tensor::zeros((2, 3, 5), DType::F32, &dev).unwrap());
+        let wrong = Tensor::zeros((2, 5, 4), DType::F32, &dev).unwrap();
+        let err = replayed_matmul(&w, &x, &wrong).unwrap_err().to_string();
+        assert!(err.contains("(2, 4, 5)"), "{err}");
     }
 }
