@@ -68,11 +68,13 @@ pub fn run(args: &[String]) -> Result<()> {
     crate::radfuse_logged(&bin, &synth, &log)?;
     crate::radfuse_logged(&bin, &["prepare", "--radiate", &p("radiate"), "--out", &p("prep")], &log)?;
 
-    let model: Value = serde_json::from_str(&crate::radfuse_output(
-        &bin,
-        &["model", "--config", "paper", "--json", "--measure-matmul"],
-    )?)
-    .context("radfuse model --json")?;
+    // The paper model's summary with this machine's matmul rate (read at the start and again at
+    // the end of the run).
+    let summary = || -> Result<Value> {
+        let args = ["model", "--config", "paper", "--json", "--measure-matmul"];
+        serde_json::from_str(&crate::radfuse_output(&bin, &args)?).context("radfuse model --json")
+    };
+    let model = summary()?;
     let num = |v: &Value, key: &str| v[key].as_f64().with_context(|| format!("radfuse model --json: no {key}"));
     let matmul = num(&model, "matmul_gflops")?;
     let infer_gflop = num(&model, "infer_flops")? / 1e9;
@@ -205,12 +207,7 @@ pub fn run(args: &[String]) -> Result<()> {
 
     // The matmul rate read again at the end: the machine's state can move during the run, and
     // every ratio above is against the first read.
-    let end: Value = serde_json::from_str(&crate::radfuse_output(
-        &bin,
-        &["model", "--config", "paper", "--json", "--measure-matmul"],
-    )?)
-    .context("radfuse model --json")?;
-    r.insert("matmul_gflops_end".into(), json!(num(&end, "matmul_gflops")?));
+    r.insert("matmul_gflops_end".into(), json!(num(&summary()?, "matmul_gflops")?));
 
     let doc = Value::Object(r);
     std::fs::write(out.join("..").join("paper.json"), serde_json::to_vec_pretty(&doc)?)?;

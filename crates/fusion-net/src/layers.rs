@@ -35,7 +35,7 @@ pub fn conv1x1_matmul(x: &Tensor, weight: &Tensor, bias: Option<&Tensor>) -> Res
         Some(product) => tensor_ops::replayed_matmul(&w2, &x3, &product)?,
         None => {
             let out = if b == 1 {
-                w2.matmul(&x.reshape((cin, h * w))?)?.unsqueeze(0)?
+                w2.matmul(&x3.squeeze(0)?)?.unsqueeze(0)?
             } else {
                 tensor_ops::shared_weight_matmul(&w2, &x3)?
             };

@@ -150,6 +150,15 @@ struct Checkpoint {
     products: Mutex<Vec<Tensor>>,
 }
 
+impl Checkpoint {
+    /// The kept products, locked.
+    fn products(&self) -> Result<std::sync::MutexGuard<'_, Vec<Tensor>>> {
+        self.products
+            .lock()
+            .map_err(|_| candle_core::Error::Msg("recompute: the kept products' lock is poisoned".into()))
+    }
+}
+
 impl CustomOp2 for Checkpoint {
     fn name(&self) -> &'static str {
         "recompute-checkpoint"
@@ -169,7 +178,7 @@ impl CustomOp2 for Checkpoint {
         let tape = TapeGuard::enter(self.keep_products.then(|| Tape::Keep(Vec::new())));
         let y = self.unit.forward_train(&x)?;
         if let Some(Tape::Keep(kept)) = tape.finish() {
-            *self.products.lock().map_err(|_| candle_core::Error::Msg("recompute: poisoned".into()))? = kept;
+            *self.products()? = kept;
         }
         let shape = y.shape().clone();
         Ok((CpuStorage::F32(y.flatten_all()?.to_vec1::<f32>()?), shape))
@@ -183,7 +192,7 @@ impl CustomOp2 for Checkpoint {
         grad_res: &Tensor,
     ) -> Result<(Option<Tensor>, Option<Tensor>)> {
         let x = Var::from_tensor(&x.detach())?;
-        let kept = self.products.lock().map_err(|_| candle_core::Error::Msg("recompute: poisoned".into()))?.clone();
+        let kept = self.products()?.clone();
         let replay = (!kept.is_empty()).then(|| Tape::Replay(kept.into()));
         let grads = {
             let _guard = RecomputeGuard::enter();
