@@ -340,16 +340,32 @@ const VERGE_SIGMA: f64 = 12.0;
 /// reproduces the real sample's correlation of neighbouring range bins (`radar.speckle_corr_range`
 /// of `radfuse synth-report`: 0.74 at one bin, 0.42 at two), docs/SYNTHETIC.md.
 const RANGE_SIGMA_BINS: f64 = 1.05;
-/// The range skirt of a return: a flat -22 dB (0.006 of the peak power) from 3 to
-/// [`RANGE_HALF`] bins either side, the radial streaks real images show around strong returns
-/// (the close-in phase noise of the FMCW chirp and the range window's side lobes spread a
-/// return's power along the range; Stove, "Linear FMCW radar techniques", IEE Proc. F 1992, on
-/// phase noise around strong returns). [fit] to the real sample's point response along the range
-/// (`radar.peak_drop_range_8`: a real peak has lost 58.5 grey 8 bins away, 78.5 synthetic without
-/// the skirt, 61 with it; `radar.peak_drop_range_3` 36.5 / 35 / 32.5), docs/SYNTHETIC.md.
-const RANGE_SIDE_LOBE: f64 = 0.006;
-/// Half width of the range kernel (bins): 12 (2.1 m), the reach of the skirt (4 before it).
+/// Half width of the range main lobe's kernel (bins).
 const RANGE_HALF: usize = 12;
+
+/// The range skirt of a return: power `SKIRT_LEVEL * (3 / k)^SKIRT_DECAY` of the main lobe's
+/// total `k` bins either side, from 3 to [`SKIRT_HALF`] bins, times `(r / SKIRT_REF_M)^SKIRT_RANGE_EXP`
+/// for a return at range `r`: the radial streaks real images show around strong returns. The
+/// chirp's phase noise and the range window's side lobes spread a return's power along the range
+/// (Stove, "Linear FMCW radar techniques", IEE Proc. F 1992). What is left of the phase noise
+/// after dechirping grows with the echo's delay (the range correlation effect: the beat signal
+/// carries the phase noise filtered by `4 sin^2(pi f tau)`, about `tau^2` for short delays; Budge
+/// and Burt, "Range correlation effects in radars", IEEE National Radar Conference 1993), so near
+/// returns carry weaker streaks. [fit] level, decay, reach and range exponent to the real
+/// sample's range tails (`radar.range_tail_16`, `_32`, `_64`: the grey 2.8, 5.6 and 11.1 m along
+/// the range from its brightest peaks over the background, 21.5 / 13.5 / 11.0; 13 / 3.5 / 1.5
+/// with session 24's flat -22 dB skirt to 12 bins) and to how they grow with the peak's range
+/// (5 grey at 32 bins for peaks within 20 m, 15 at 20-60 m, 40 at 80-100 m); the small-delay law's
+/// exponent 2 overshot the far peaks' tails. docs/SYNTHETIC.md, session 32.
+const SKIRT_LEVEL: f64 = 0.004;
+/// See [`SKIRT_LEVEL`].
+const SKIRT_DECAY: f64 = 0.5;
+/// Reach of the skirt (bins either side): 96, 16.7 m.
+const SKIRT_HALF: usize = 96;
+/// See [`SKIRT_LEVEL`].
+const SKIRT_RANGE_EXP: f64 = 1.5;
+/// Range at which the skirt has [`SKIRT_LEVEL`] (m).
+const SKIRT_REF_M: f64 = 50.0;
 
 /// Receiver noise across neighbouring azimuths, as an amplitude kernel over -2..=2 columns (before
 /// unit-energy scaling). White noise per azimuth would not correlate neighbouring columns at
@@ -368,16 +384,45 @@ fn amplitude_kernel(power: &[f64]) -> Vec<f64> {
     power.iter().map(|w| (w / sum).sqrt()).collect()
 }
 
-/// The range point response as a power pattern over `-RANGE_HALF..=RANGE_HALF` bins: the main
-/// lobe ([`RANGE_SIGMA_BINS`]) and the skirt ([`RANGE_SIDE_LOBE`]).
+/// The range main lobe as a power pattern over `-RANGE_HALF..=RANGE_HALF` bins
+/// ([`RANGE_SIGMA_BINS`]).
 fn range_kernel() -> Vec<f64> {
     (0..=2 * RANGE_HALF)
         .map(|i| {
             let k = i as f64 - RANGE_HALF as f64;
-            let skirt = if k.abs() >= 3.0 { RANGE_SIDE_LOBE } else { 0.0 };
-            (-0.5 * (k / RANGE_SIGMA_BINS).powi(2)).exp() + skirt
+            (-0.5 * (k / RANGE_SIGMA_BINS).powi(2)).exp()
         })
         .collect()
+}
+
+/// Power of the range skirt `k` bins from a return at [`SKIRT_REF_M`], relative to the main
+/// lobe's total ([`SKIRT_LEVEL`]).
+fn skirt_power(k: usize) -> f64 {
+    if (3..=SKIRT_HALF).contains(&k) { SKIRT_LEVEL * (3.0 / k as f64).powf(SKIRT_DECAY) } else { 0.0 }
+}
+
+/// The skirt as an amplitude kernel over `-SKIRT_HALF..=SKIRT_HALF` bins, on the scale of the
+/// main lobe's unit-energy kernel (`amplitude_kernel(&range_kernel())`).
+fn skirt_kernel() -> Vec<f64> {
+    let main: f64 = range_kernel().iter().sum();
+    (0..=2 * SKIRT_HALF).map(|i| (skirt_power(i.abs_diff(SKIRT_HALF)) / main).sqrt()).collect()
+}
+
+/// The range response of the scene's complex field (`RANGE_BINS` x `AZIMUTHS`, row-major): the
+/// main lobe, plus the skirt of each range bin's field scaled by `(r / SKIRT_REF_M)^(SKIRT_RANGE_EXP / 2)`
+/// in amplitude ([`SKIRT_LEVEL`]).
+fn range_response(re: &mut [f64], im: &mut [f64]) {
+    let (mut t_re, mut t_im) = (re.to_vec(), im.to_vec());
+    for (b, (row_re, row_im)) in t_re.chunks_exact_mut(AZIMUTHS).zip(t_im.chunks_exact_mut(AZIMUTHS)).enumerate() {
+        let r = (b as f64 + 0.5) * RANGE_RES_M;
+        let g = (r / SKIRT_REF_M).powf(SKIRT_RANGE_EXP / 2.0);
+        row_re.iter_mut().chain(row_im.iter_mut()).for_each(|v| *v *= g);
+    }
+    convolve_range(re, im, &amplitude_kernel(&range_kernel()));
+    convolve_range(&mut t_re, &mut t_im, &skirt_kernel());
+    for (v, t) in re.iter_mut().zip(&t_re).chain(im.iter_mut().zip(&t_im)) {
+        *v += t;
+    }
 }
 
 /// The two-way azimuth antenna pattern (main lobe + side lobes) as a power pattern over
@@ -536,10 +581,12 @@ pub fn convolve_azimuth_taps(re: &mut [f64], im: &mut [f64], h: &[f64]) {
 /// `power` is the scene's mean backscatter per polar cell (before the antenna and the range
 /// window). Each cell returns a complex amplitude `sqrt(P) z`, z circular complex Gaussian
 /// (fully developed speckle: many scatterers per cell, Goodman, "Speckle Phenomena in Optics",
-/// 2007, ch. 2); the field is then seen through the range point response and the two-way azimuth
-/// pattern as amplitude kernels, so the mean power is blurred by the power patterns and the
-/// speckle of neighbouring cells is correlated as in a real sensor. Receiver noise is complex
-/// Gaussian, seen through the range window and a short azimuth kernel ([`NOISE_AZIMUTH`]).
+/// 2007, ch. 2); the field is then seen through the range point response (main lobe and
+/// range-dependent skirt, [`range_response`]) and the two-way azimuth pattern as amplitude
+/// kernels, so the mean power is blurred by the power patterns and the speckle of neighbouring
+/// cells is correlated as in a real sensor. Receiver noise is complex Gaussian, seen through the
+/// range window's main lobe (it is no echo, so it carries no phase-noise skirt) and a short
+/// azimuth kernel ([`NOISE_AZIMUTH`]).
 fn to_grey(power: &[f64], weather: &WeatherEffects, domain: &scene::Domain, rng: &mut ChaCha8Rng) -> Vec<u8> {
     let jitter: Vec<f64> = (0..AZIMUTHS)
         .map(|_| {
@@ -565,7 +612,7 @@ fn to_grey(power: &[f64], weather: &WeatherEffects, domain: &scene::Domain, rng:
             s_im[k] = amp * zi;
         }
     }
-    convolve_range(&mut s_re, &mut s_im, &h_range);
+    range_response(&mut s_re, &mut s_im);
     convolve_azimuth(&mut s_re, &mut s_im, &h_azimuth);
     // Receiver noise: flat, a sensor-leakage ring at the first bins, dimmer past 80 m.
     let (mut n_re, mut n_im) = (vec![0f64; n], vec![0f64; n]);
@@ -767,6 +814,40 @@ mod tests {
         convolve_azimuth(&mut out, &mut im, &kernels[1]);
         assert!(out[..AZIMUTHS].iter().all(|&v| v == 0.0));
         assert!(out[AZIMUTHS..2 * AZIMUTHS] != re[AZIMUTHS..2 * AZIMUTHS]);
+    }
+
+    #[test]
+    fn the_range_skirt_falls_with_the_offset_and_grows_with_the_range() {
+        // One unit return per range bin 60 (10.5 m), 288 (50.1 m) and 460 (80 m), each in its
+        // own column: the power k bins away over the power at the return is the skirt's
+        // `SKIRT_LEVEL (3 / k)^SKIRT_DECAY (r / SKIRT_REF_M)^SKIRT_RANGE_EXP` wherever the main
+        // lobe has died out (k >= 16; its Gaussian is below 1e-50 there).
+        let n = RANGE_BINS * AZIMUTHS;
+        let (mut re, mut im) = (vec![0f64; n], vec![0f64; n]);
+        let returns = [(60usize, 10usize), (288, 200), (460, 390)];
+        for &(b, c) in &returns {
+            re[b * AZIMUTHS + c] = 1.0;
+        }
+        range_response(&mut re, &mut im);
+        let power = |b: usize, c: usize| re[b * AZIMUTHS + c].powi(2) + im[b * AZIMUTHS + c].powi(2);
+        for &(b, c) in &returns {
+            let r = (b as f64 + 0.5) * RANGE_RES_M;
+            let at = power(b, c);
+            for k in [16usize, 32, 64, 96] {
+                let want = SKIRT_LEVEL * (3.0 / k as f64).powf(SKIRT_DECAY) * (r / SKIRT_REF_M).powf(SKIRT_RANGE_EXP);
+                let sides = [b.checked_sub(k), Some(b + k).filter(|&x| x < RANGE_BINS)];
+                for got in sides.into_iter().flatten().map(|x| power(x, c)) {
+                    assert!((got / at / want - 1.0).abs() < 1e-9, "bin {b}, offset {k}: {} against {want}", got / at);
+                }
+            }
+            // Nothing beyond the skirt's reach, nothing in the other columns.
+            assert_eq!(power(b + SKIRT_HALF + 1, c), 0.0);
+            assert_eq!(power(b, c + 1), 0.0);
+        }
+        // Streaks of near returns are weaker: 32 bins away, 10.5 m against 80 m.
+        let near = power(60 + 32, 10) / power(60, 10);
+        let far = power(460 + 32, 390) / power(460, 390);
+        assert!(far > 20.0 * near, "{far} against {near}");
     }
 
     #[test]

@@ -132,7 +132,7 @@ pub struct StatisticDef {
 pub const RANGE_BANDS_M: [(f64, f64); 5] = [(0.0, 5.0), (5.0, 20.0), (20.0, 40.0), (40.0, 70.0), (70.0, 100.0)];
 
 /// Every statistic the report measures, in report order.
-pub const STATISTICS: [StatisticDef; 38] = [
+pub const STATISTICS: [StatisticDef; 41] = [
     StatisticDef { name: "radar.grey_mean", description: "mean grey inside the 100 m disc" },
     StatisticDef { name: "radar.grey_p50", description: "median grey (the background level)" },
     StatisticDef { name: "radar.grey_p90", description: "90th percentile grey" },
@@ -169,6 +169,18 @@ pub const STATISTICS: [StatisticDef; 38] = [
     StatisticDef {
         name: "radar.peak_drop_range_8",
         description: "polar image: the same 8 range bins either side (range side lobes: radial streaks)",
+    },
+    StatisticDef {
+        name: "radar.range_tail_16",
+        description: "polar image: median over the same peaks of the mean grey 16 range bins (2.8 m) either side, minus those bins' median grey over all azimuths (how far a return reaches along the range)",
+    },
+    StatisticDef {
+        name: "radar.range_tail_32",
+        description: "polar image: the same 32 range bins (5.6 m) either side",
+    },
+    StatisticDef {
+        name: "radar.range_tail_64",
+        description: "polar image: the same 64 range bins (11.1 m) either side",
     },
     StatisticDef { name: "radar.bright_fraction", description: "fraction of disc pixels at or above bright_grey" },
     StatisticDef {
@@ -439,6 +451,9 @@ struct Accumulator {
     /// Grey drops from the polar images' brightest local maxima to the cells `PEAK_OFFSETS`
     /// away: azimuth 3, azimuth 8, range 3, range 8 (each the mean of both sides).
     peak_drops: [Vec<f32>; 4],
+    /// Grey of the cells `RANGE_TAIL_OFFSETS` range bins either side of those maxima over the
+    /// median grey of their range bins.
+    range_tails: [Vec<f32>; 3],
     kinds: std::collections::BTreeSet<String>,
 }
 
@@ -480,6 +495,9 @@ const PEAK_SHARE: f64 = 0.005;
 /// Offsets (cells) at which the point-response statistics read the drop from a peak: the main
 /// lobe's shoulder and the side lobes.
 const PEAK_OFFSETS: [usize; 2] = [3, 8];
+/// Range offsets (bins) at which the range-tail statistics read the grey around a peak above
+/// its range bins' background: 2.8, 5.6 and 11.1 m, beyond the main lobe and the skirt's start.
+const RANGE_TAIL_OFFSETS: [usize; 3] = [16, 32, 64];
 /// Side of the local-mean window removed before correlating (cells): structure larger than
 /// this (range profile, extended clutter) is not speckle.
 const CORR_WINDOW: usize = 15;
@@ -656,6 +674,15 @@ impl Accumulator {
         // A peak stands above the frame's background too (a flat frame has none).
         let threshold = quantile_hist(&hist, 1.0 - PEAK_SHARE).max(quantile_hist(&hist, 0.5) + 1.0).min(255.0) as u8;
         let at = |r: usize, c: isize| img[r * w + c.rem_euclid(w as isize) as usize];
+        // The background of every range bin: its median grey over all azimuths.
+        let row_median: Vec<f32> = img
+            .chunks_exact(w)
+            .map(|row| {
+                let mut hist = [0u64; 256];
+                row.iter().for_each(|&g| hist[g as usize] += 1);
+                quantile_hist(&hist, 0.5) as f32
+            })
+            .collect();
         for r in rows {
             for c in 0..w as isize {
                 let v = at(r, c);
@@ -674,6 +701,13 @@ impl Accumulator {
                         / 2.0;
                     self.peak_drops[k].push(v as f32 - az);
                     self.peak_drops[2 + k].push(v as f32 - range);
+                }
+                for (k, &d) in RANGE_TAIL_OFFSETS.iter().enumerate() {
+                    if r >= d && r + d < h {
+                        let (lo, hi) = ((r - d) * w + c as usize, (r + d) * w + c as usize);
+                        let tail = (img[lo] as f32 + img[hi] as f32) / 2.0;
+                        self.range_tails[k].push(tail - (row_median[r - d] + row_median[r + d]) / 2.0);
+                    }
                 }
             }
         }
@@ -739,6 +773,13 @@ impl Accumulator {
             if !drops.is_empty() {
                 drops.sort_unstable_by(f32::total_cmp);
                 put(name, drops[drops.len() / 2] as f64);
+            }
+        }
+        let tail_names = ["radar.range_tail_16", "radar.range_tail_32", "radar.range_tail_64"];
+        for (tails, name) in self.range_tails.iter_mut().zip(tail_names) {
+            if !tails.is_empty() {
+                tails.sort_unstable_by(f32::total_cmp);
+                put(name, tails[tails.len() / 2] as f64);
             }
         }
         put("radar.bright_fraction", self.bright / n_disc as f64);
@@ -1074,6 +1115,36 @@ mod tests {
         let mut acc = Accumulator::new();
         acc.polar(&vec![20u8; w * h], &RealismConfig::default());
         assert!(acc.peak_drops.iter().all(Vec::is_empty));
+    }
+
+    #[test]
+    fn range_tails_of_built_streaks() {
+        // Peaks of 200 on a background of 20, each on a radial streak falling by 2 grey per bin
+        // to 72 at 64 bins either side (strictly, so no streak cell is a local maximum; a few
+        // cells per range bin, so every bin's median stays 20): the tails read 168, 136 and 72
+        // minus 20 at 16, 32 and 64 bins. Without the streaks they read 0.
+        let (w, h) = (radiate_io::radar::POLAR_AZIMUTHS as usize, radiate_io::radar::POLAR_RANGE_BINS as usize);
+        let centres = [(100usize, 10usize), (200, 120), (300, 250), (400, 390)];
+        for streak in [true, false] {
+            let mut img = vec![20u8; w * h];
+            for &(r, c) in &centres {
+                if streak {
+                    for d in 1..=64 {
+                        img[(r - d) * w + c] = (200 - 2 * d) as u8;
+                        img[(r + d) * w + c] = (200 - 2 * d) as u8;
+                    }
+                }
+                img[r * w + c] = 200;
+            }
+            let mut acc = Accumulator::new();
+            acc.polar(&img, &RealismConfig::default());
+            assert!(acc.range_tails.iter().all(|t| t.len() == centres.len()), "one tail per peak");
+            let m = acc.finish(vec![]);
+            let names = ["radar.range_tail_16", "radar.range_tail_32", "radar.range_tail_64"];
+            for (name, want) in names.into_iter().zip([148.0, 116.0, 52.0]) {
+                assert_eq!(m.values[name], if streak { want } else { 0.0 }, "{name}");
+            }
+        }
     }
 
     #[test]
