@@ -410,15 +410,16 @@ fn skirt_kernel() -> Vec<f64> {
 
 /// The range response of the scene's complex field (`RANGE_BINS` x `AZIMUTHS`, row-major): the
 /// main lobe, plus the skirt of each range bin's field scaled by `(r / SKIRT_REF_M)^(SKIRT_RANGE_EXP / 2)`
-/// in amplitude ([`SKIRT_LEVEL`]).
-fn range_response(re: &mut [f64], im: &mut [f64]) {
+/// in amplitude ([`SKIRT_LEVEL`]). `h_main` is the main lobe's amplitude kernel,
+/// `amplitude_kernel(&range_kernel())`.
+fn range_response(re: &mut [f64], im: &mut [f64], h_main: &[f64]) {
     let (mut t_re, mut t_im) = (re.to_vec(), im.to_vec());
     for (b, (row_re, row_im)) in t_re.chunks_exact_mut(AZIMUTHS).zip(t_im.chunks_exact_mut(AZIMUTHS)).enumerate() {
         let r = (b as f64 + 0.5) * RANGE_RES_M;
         let g = (r / SKIRT_REF_M).powf(SKIRT_RANGE_EXP / 2.0);
         row_re.iter_mut().chain(row_im.iter_mut()).for_each(|v| *v *= g);
     }
-    convolve_range(re, im, &amplitude_kernel(&range_kernel()));
+    convolve_range(re, im, h_main);
     convolve_range(&mut t_re, &mut t_im, &skirt_kernel());
     for (v, t) in re.iter_mut().zip(&t_re).chain(im.iter_mut().zip(&t_im)) {
         *v += t;
@@ -612,7 +613,7 @@ fn to_grey(power: &[f64], weather: &WeatherEffects, domain: &scene::Domain, rng:
             s_im[k] = amp * zi;
         }
     }
-    range_response(&mut s_re, &mut s_im);
+    range_response(&mut s_re, &mut s_im, &h_range);
     convolve_azimuth(&mut s_re, &mut s_im, &h_azimuth);
     // Receiver noise: flat, a sensor-leakage ring at the first bins, dimmer past 80 m.
     let (mut n_re, mut n_im) = (vec![0f64; n], vec![0f64; n]);
@@ -828,7 +829,7 @@ mod tests {
         for &(b, c) in &returns {
             re[b * AZIMUTHS + c] = 1.0;
         }
-        range_response(&mut re, &mut im);
+        range_response(&mut re, &mut im, &amplitude_kernel(&range_kernel()));
         let power = |b: usize, c: usize| re[b * AZIMUTHS + c].powi(2) + im[b * AZIMUTHS + c].powi(2);
         for &(b, c) in &returns {
             let r = (b as f64 + 0.5) * RANGE_RES_M;

@@ -769,17 +769,12 @@ impl Accumulator {
             "radar.peak_drop_range_3",
             "radar.peak_drop_range_8",
         ];
-        for (drops, name) in self.peak_drops.iter_mut().zip(peak_names) {
-            if !drops.is_empty() {
-                drops.sort_unstable_by(f32::total_cmp);
-                put(name, drops[drops.len() / 2] as f64);
-            }
-        }
         let tail_names = ["radar.range_tail_16", "radar.range_tail_32", "radar.range_tail_64"];
-        for (tails, name) in self.range_tails.iter_mut().zip(tail_names) {
-            if !tails.is_empty() {
-                tails.sort_unstable_by(f32::total_cmp);
-                put(name, tails[tails.len() / 2] as f64);
+        let per_peak = self.peak_drops.iter_mut().zip(peak_names).chain(self.range_tails.iter_mut().zip(tail_names));
+        for (values, name) in per_peak {
+            if !values.is_empty() {
+                values.sort_unstable_by(f32::total_cmp);
+                put(name, values[values.len() / 2] as f64);
             }
         }
         put("radar.bright_fraction", self.bright / n_disc as f64);
