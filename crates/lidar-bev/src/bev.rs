@@ -70,6 +70,14 @@ pub struct BevConfig {
     pub height_range_m: f32,
     /// Lidar-to-radar transform applied before binning (identity: data-specs/radiate.md).
     pub extrinsic: Extrinsic,
+    /// Drop the points within this horizontal distance of the Lidar (metres, in the Lidar's
+    /// frame, before the extrinsic): the ego vehicle's own returns. RADIATE's HDL-32E sees the
+    /// roof and the radar beside it: 5,700 of the ~23,600 points of every scan of the fog_6_0
+    /// sample lie 0.25-1.75 m from it, none at 1.75-2.0 m (docs/LIDAR_BEV.md). Left in, they
+    /// draw a vehicle-sized blob at the sensor in every real BEV. 1.8 m; 0 keeps every point
+    /// (the SDK's `lidar_bev_image`). The nuScenes devkit removes its own car's points the
+    /// same way (`LidarPointCloud.remove_close`, radius 1 m).
+    pub ego_radius_m: f32,
 }
 
 impl Default for BevConfig {
@@ -86,9 +94,13 @@ impl Default for BevConfig {
             height_min_m: -1.5,
             height_range_m: 4.0,
             extrinsic: Extrinsic::Identity,
+            ego_radius_m: EGO_RADIUS_M,
         }
     }
 }
+
+/// Default [`BevConfig::ego_radius_m`].
+pub const EGO_RADIUS_M: f32 = 1.8;
 
 /// A configuration the rasteriser cannot use.
 #[derive(Debug, Error, PartialEq)]
@@ -144,6 +156,9 @@ impl BevConfig {
         }
         if !self.height_min_m.is_finite() {
             return bad("height_min_m", self.height_min_m.to_string(), "a finite number of metres");
+        }
+        if !(self.ego_radius_m.is_finite() && self.ego_radius_m >= 0.0) {
+            return bad("ego_radius_m", self.ego_radius_m.to_string(), "a non-negative number of metres");
         }
         if !(self.height_range_m.is_finite() && self.height_range_m > 0.0) {
             return bad("height_range_m", self.height_range_m.to_string(), "a positive number of metres");
@@ -335,6 +350,9 @@ pub fn rasterise_reference(points: &[Point], cfg: &BevConfig) -> Bev {
     let mut count = vec![0u32; n_cells];
     let matrix = cfg.extrinsic.matrix();
     for p in points {
+        if is_ego(p, cfg) {
+            continue;
+        }
         let p = match &matrix {
             Some(m) => apply_matrix(m, *p),
             None => *p,
@@ -412,6 +430,12 @@ impl Raster {
 
 /// The fast path: quantises each point and keeps per-cell maxima directly in the u8 planes
 /// (valid because both encodings are monotone). `out` must be zeroed, `3 * H * W` of `raster`.
+/// Whether `p` (Lidar frame) is one of the ego vehicle's own returns ([`BevConfig::ego_radius_m`]).
+#[inline]
+pub fn is_ego(p: &Point, cfg: &BevConfig) -> bool {
+    p.x * p.x + p.y * p.y < cfg.ego_radius_m * cfg.ego_radius_m
+}
+
 fn bin_points(points: &[Point], cfg: &BevConfig, raster: &Raster, out: &mut [u8]) {
     let n_cells = raster.width * raster.height;
     let (occupancy, rest) = out.split_at_mut(n_cells);
@@ -419,6 +443,9 @@ fn bin_points(points: &[Point], cfg: &BevConfig, raster: &Raster, out: &mut [u8]
     let z_floor = if cfg.remove_ground { -cfg.ground_thresh_m } else { f32::NEG_INFINITY };
     let matrix = cfg.extrinsic.matrix();
     for p in points {
+        if is_ego(p, cfg) {
+            continue;
+        }
         let p = match &matrix {
             Some(m) => apply_matrix(m, *p),
             None => *p,
@@ -450,7 +477,15 @@ mod tests {
     /// A small aligned grid with an exactly representable cell (0.5 m) so boundaries are exact:
     /// 8 x 8 cells, sensor at (4, 4), covering x, y in [-2, 2) m.
     fn small_cfg() -> BevConfig {
-        BevConfig { width: 8, height: 8, cell_m: 0.5, origin_col: 4.0, origin_row: 4.0, ..BevConfig::default() }
+        BevConfig {
+            width: 8,
+            height: 8,
+            cell_m: 0.5,
+            origin_col: 4.0,
+            origin_row: 4.0,
+            ego_radius_m: 0.0,
+            ..BevConfig::default()
+        }
     }
 
     fn pt(x: f32, y: f32, z: f32, i: f32) -> Point {
@@ -597,7 +632,7 @@ mod tests {
 
     #[test]
     fn paper_grid_is_576_cells_upsampled() {
-        let cfg = BevConfig { grid: BevGrid::Paper, ..BevConfig::default() };
+        let cfg = BevConfig { grid: BevGrid::Paper, ego_radius_m: 0.0, ..BevConfig::default() };
         // 1 m right, 1 m forward: paper cell col floor(1/0.174 + 288) = 293, row floor(288 - 5.747) = 282,
         // up-sampled 2x: output pixels rows 564..566, cols 586..588.
         let bev = rasterise(&[pt(1.0, 1.0, 0.0, 3.0)], &cfg);
@@ -605,6 +640,26 @@ mod tests {
         assert_eq!(occupied(&bev), vec![(564, 586), (564, 587), (565, 586), (565, 587)]);
         // 60 m forward is outside the paper grid (+-50.1 m) but inside the radar grid.
         assert_eq!(occupied(&rasterise(&[pt(0.0, 60.0, 0.0, 3.0)], &cfg)), vec![]);
+    }
+
+    #[test]
+    fn ego_returns_are_dropped_within_the_radius_in_the_lidar_frame() {
+        let cfg = BevConfig { ego_radius_m: 1.5, ..small_cfg() };
+        // 1.49 m and 1.06 m from the Lidar: the ego's own; 1.51 m: kept.
+        let points = [pt(1.49, 0.0, 0.0, 10.0), pt(-0.75, 0.75, 0.5, 10.0), pt(0.0, 1.51, 0.0, 10.0)];
+        assert_eq!(occupied(&rasterise(&points, &cfg)), vec![(0, 4)]);
+        assert_eq!(rasterise_reference(&points, &cfg), rasterise(&points, &cfg));
+        // The radius applies before the extrinsic: a point moved next to the sensor by it stays.
+        let shifted = BevConfig {
+            extrinsic: Extrinsic::Custom { translation_m: [-1.9, 0.0, 0.0], rotation_deg: [0.0; 3] },
+            ..cfg.clone()
+        };
+        assert_eq!(occupied(&rasterise(&[pt(1.9, 0.0, 0.0, 10.0)], &shifted)), vec![(4, 4)]);
+        // The SDK's BEV keeps every point; a negative radius is refused.
+        let all = BevConfig { ego_radius_m: 0.0, ..cfg.clone() };
+        assert_eq!(occupied(&rasterise(&points, &all)).len(), 3);
+        assert!(BevConfig { ego_radius_m: -1.0, ..cfg }.validate().is_err());
+        assert_eq!(BevConfig::default().ego_radius_m, 1.8);
     }
 
     #[test]

@@ -92,6 +92,7 @@ pub(crate) fn render_polar(
         for sub in 0..SUB_RAYS {
             let az = (col as f64 + (sub as f64 + 0.5) / SUB_RAYS as f64 - 0.5) * TAU / AZIMUTHS as f64;
             let dir = world_dir(heading, az);
+            ego_body(az, &mut profile);
             scene::cast(o, dir, reach, &solids, &mut hits);
             trace(world, o, dir, &hits, weather, &ground_el, &mut profile);
             ghosts(&world.domain, o, dir, &hits, &solids, &mut ghost_hits, &mut profile);
@@ -102,6 +103,47 @@ pub(crate) fn render_polar(
     }
 
     to_grey(&power, weather, &world.domain, rng)
+}
+
+/// The ego vehicle's body around the antenna, in the radar's frame (m): the roof reaches
+/// [`EGO_FRONT_M`] ahead of it and [`EGO_HALF_WIDTH_M`] to either side; behind, the return is
+/// full to [`EGO_REAR_FULL_M`] and falls linearly to nothing at [`EGO_REAR_END_M`] (the rear
+/// window and the tailgate drop away below the antenna). Measured on the real fog_6_0 sample's
+/// polar images (18 frames): within +-15 degrees of straight behind, the grey stays at 61-78
+/// out to 3.6 m and falls to the background (26) over 3.6-5.7 m; the bright sector is about
+/// +-20 degrees wide at 2.6 m, the width of a car (`radar.ego_rear`, docs/SYNTHETIC.md).
+const EGO_FRONT_M: f64 = 1.0;
+/// See [`EGO_FRONT_M`].
+const EGO_HALF_WIDTH_M: f64 = 1.0;
+/// See [`EGO_FRONT_M`].
+const EGO_REAR_FULL_M: f64 = 3.5;
+/// See [`EGO_FRONT_M`].
+const EGO_REAR_END_M: f64 = 5.0;
+/// Power per metre of ray over the ego's body (noise units at R_REF): the roof, roof rails and
+/// tailgate below the antenna, seen through the elevation pattern at a few metres. [fit] to
+/// `radar.ego_rear` of the real sample.
+const EGO_POWER_PER_M: f64 = 300.0;
+
+/// Adds the ego body's return to one sub-ray's `profile` (the ray at azimuth `az`, rad clockwise
+/// from forward): a return along the ray, per range bin, wherever the bin's centre lies over the
+/// body ([`EGO_FRONT_M`]). Every real RADIATE image carries it; RADIATE never annotates the ego,
+/// so a detector has to learn that the blob behind the sensor is no vehicle.
+fn ego_body(az: f64, profile: &mut [f64]) {
+    let (s, c) = az.sin_cos();
+    for (b, v) in profile.iter_mut().enumerate() {
+        let r = (b as f64 + 0.5) * RANGE_RES_M;
+        let (ahead, side) = (r * c, r * s);
+        if side.abs() > EGO_HALF_WIDTH_M || ahead > EGO_FRONT_M || -ahead >= EGO_REAR_END_M {
+            break;
+        }
+        let behind = -ahead;
+        let w = if behind <= EGO_REAR_FULL_M {
+            1.0
+        } else {
+            (EGO_REAR_END_M - behind) / (EGO_REAR_END_M - EGO_REAR_FULL_M)
+        };
+        *v += EGO_POWER_PER_M * w * RANGE_RES_M;
+    }
 }
 
 /// World direction of the radar azimuth `az` (rad, clockwise from forward) for an ego heading
@@ -755,6 +797,31 @@ pub fn resample_direct(polar: &[u8]) -> Vec<u8> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn ego_body_lies_behind_the_antenna_within_the_car_outline() {
+        let along = |az_deg: f64| {
+            let mut p = vec![0f64; RANGE_BINS];
+            ego_body(az_deg.to_radians(), &mut p);
+            p
+        };
+        let full = EGO_POWER_PER_M * RANGE_RES_M;
+        let bin = |m: f64| (m / RANGE_RES_M) as usize;
+        // Straight behind: full to 3.5 m, half at 4.25 m, nothing from 5 m.
+        let rear = along(180.0);
+        assert!((rear[0] - full).abs() < 1e-9 && (rear[bin(3.4)] - full).abs() < 1e-9);
+        let mid = (bin(4.25) as f64 + 0.5) * RANGE_RES_M;
+        assert!((rear[bin(4.25)] - full * (5.0 - mid) / 1.5).abs() < 1e-9);
+        assert!(rear[bin(5.05)..].iter().all(|&v| v == 0.0));
+        // Ahead the roof ends at 1 m; to the side at 1 m; 30 degrees off the rear at 2 m
+        // (1 m / sin 30).
+        let ahead = along(0.0);
+        assert!(ahead[bin(0.9)] > 0.0 && ahead[bin(1.1)..].iter().all(|&v| v == 0.0));
+        let side = along(90.0);
+        assert!(side[bin(0.9)] > 0.0 && side[bin(1.1)..].iter().all(|&v| v == 0.0));
+        let oblique = along(150.0);
+        assert!(oblique[bin(1.9)] > 0.0 && oblique[bin(2.1)..].iter().all(|&v| v == 0.0));
+    }
 
     #[test]
     fn lut_matches_the_direct_resampling() {

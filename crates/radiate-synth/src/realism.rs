@@ -132,7 +132,7 @@ pub struct StatisticDef {
 pub const RANGE_BANDS_M: [(f64, f64); 5] = [(0.0, 5.0), (5.0, 20.0), (20.0, 40.0), (40.0, 70.0), (70.0, 100.0)];
 
 /// Every statistic the report measures, in report order.
-pub const STATISTICS: [StatisticDef; 41] = [
+pub const STATISTICS: [StatisticDef; 42] = [
     StatisticDef { name: "radar.grey_mean", description: "mean grey inside the 100 m disc" },
     StatisticDef { name: "radar.grey_p50", description: "median grey (the background level)" },
     StatisticDef { name: "radar.grey_p90", description: "90th percentile grey" },
@@ -188,6 +188,10 @@ pub const STATISTICS: [StatisticDef; 41] = [
         description: "fraction of bright pixels in long linear components (length and aspect thresholds)",
     },
     StatisticDef { name: "radar.range_0_5m", description: "mean grey 0-5 m (near-range ring)" },
+    StatisticDef {
+        name: "radar.ego_rear",
+        description: "polar image: mean grey 2.1-4.2 m (range bins 12-23) within 30 degrees of straight behind: the ego vehicle's own body",
+    },
     StatisticDef { name: "radar.range_5_20m", description: "mean grey 5-20 m" },
     StatisticDef { name: "radar.range_20_40m", description: "mean grey 20-40 m" },
     StatisticDef { name: "radar.range_40_70m", description: "mean grey 40-70 m" },
@@ -400,6 +404,13 @@ const DISC_PX: f64 = 576.0;
 /// either side of a vehicle in its lane, where kerbs, walls, hedges and parked cars stand.
 const CONTEXT_M: f64 = 7.0;
 
+/// Range bins of `radar.ego_rear`: 2.1-4.2 m, where the ego's roof and tailgate lie behind the
+/// antenna.
+const EGO_REAR_BINS: std::ops::Range<usize> = 12..24;
+/// Polar columns of `radar.ego_rear`: within 30 degrees (33 columns of 0.9 degrees) of straight
+/// behind (column 200 of 400; column 0 looks forward).
+const EGO_REAR_COLUMNS: std::ops::Range<usize> = 167..234;
+
 /// Sums over every measured frame; each statistic is a mean over frames (or over boxes, pixels,
 /// points where that is what it names).
 #[derive(Default)]
@@ -419,6 +430,9 @@ struct Accumulator {
     bright_linear: f64,
     band_sum: [f64; 5],
     band_n: [f64; 5],
+    /// Polar cells of [`EGO_REAR_BINS`] x [`EGO_REAR_COLUMNS`]: grey sum and count.
+    ego_rear_sum: f64,
+    ego_rear_n: f64,
     /// Bright pixels per range band: where the structure lies (the mean grey per band hides a
     /// scene of few bright structures on a brighter floor).
     band_bright: [f64; 5],
@@ -624,6 +638,12 @@ impl Accumulator {
         }
         self.polar_frames += 1;
         self.peaks(img, w, h);
+        for r in EGO_REAR_BINS {
+            for c in EGO_REAR_COLUMNS {
+                self.ego_rear_sum += img[r * w + c] as f64;
+            }
+        }
+        self.ego_rear_n += (EGO_REAR_BINS.len() * EGO_REAR_COLUMNS.len()) as f64;
         // Integral image for the local means (window clipped at the borders).
         let mut integral = vec![0f64; (w + 1) * (h + 1)];
         for r in 0..h {
@@ -713,12 +733,20 @@ impl Accumulator {
         }
     }
 
+    /// The scene's points only: those within [`lidar_bev::bev::EGO_RADIUS_M`] of the Lidar are
+    /// the ego vehicle's own returns (a quarter of every real RADIATE scan), which the BEV drops
+    /// and the generator does not model.
     fn lidar(&mut self, points: &[LidarPoint]) {
         self.lidar_scans += 1;
-        self.points += points.len() as f64;
+        let ego2 = (lidar_bev::bev::EGO_RADIUS_M as f64).powi(2);
         let mut rings = [false; 256];
         for p in points {
-            let r = (p.x as f64).hypot(p.y as f64);
+            let r2 = (p.x as f64).powi(2) + (p.y as f64).powi(2);
+            if r2 < ego2 {
+                continue;
+            }
+            self.points += 1.0;
+            let r = r2.sqrt();
             self.ranges.push(r as f32);
             rings[p.ring as usize] = true;
             if r > 0.1 {
@@ -792,6 +820,9 @@ impl Accumulator {
             if self.band_n[k] > 0.0 {
                 put(name, self.band_sum[k] / self.band_n[k]);
             }
+        }
+        if self.ego_rear_n > 0.0 {
+            put("radar.ego_rear", self.ego_rear_sum / self.ego_rear_n);
         }
         let bright_names = ["radar.bright_5_20m", "radar.bright_20_40m", "radar.bright_40_70m", "radar.bright_70_100m"];
         for (k, name) in bright_names.iter().enumerate() {
@@ -1230,7 +1261,13 @@ mod tests {
     fn lidar_statistics_of_built_points() {
         let p = |x: f32, y: f32, z: f32, i: f32, ring: u8| LidarPoint { x, y, z, intensity: i, ring };
         let mut acc = Accumulator { radar_frames: 1, ..Accumulator::new() };
-        acc.lidar(&[p(3.0, 4.0, 0.0, 10.0, 0), p(0.0, 10.0, 0.0, 30.0, 5), p(0.0, 20.0, 0.0, 20.0, 5)]);
+        // The last point is the ego's own return (1.1 m from the Lidar): not counted.
+        acc.lidar(&[
+            p(3.0, 4.0, 0.0, 10.0, 0),
+            p(0.0, 10.0, 0.0, 30.0, 5),
+            p(0.0, 20.0, 0.0, 20.0, 5),
+            p(-0.8, -0.8, 0.0, 200.0, 9),
+        ]);
         let m = acc.finish(vec![]);
         assert_eq!(m.values["lidar.points_per_scan"], 3.0);
         assert_eq!(m.values["lidar.rings_per_scan"], 2.0);

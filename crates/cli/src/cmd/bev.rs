@@ -19,7 +19,7 @@ pub struct Args {
     pub out: PathBuf,
     /// TOML file with BEV settings (fields of `BevConfig`: grid, width, height, cell_m,
     /// origin_col, origin_row, remove_ground, ground_thresh_m, height_min_m, height_range_m,
-    /// [extrinsic]); missing fields keep their defaults.
+    /// ego_radius_m, [extrinsic]); missing fields keep their defaults.
     #[arg(long)]
     pub config: Option<PathBuf>,
     /// Simulate fog with this extinction coefficient (1/m; MVDNet evaluates at 0.05) first.
