@@ -7,7 +7,7 @@ use std::path::Path;
 use std::time::Instant;
 
 use coco_eval::{Category, CocoDt, CocoGt, EvalResult, Evaluator, GtAnnotation, ImageInfo, IouType, Params};
-use radiate_io::prepared::PreparedDataset;
+use radiate_io::prepared::{Grid, PreparedDataset};
 use rpn_obb::Detection;
 use serde_json::{Value, json};
 
@@ -41,10 +41,54 @@ pub fn infer(det: &Detector, dataset: &PreparedDataset, indices: &[usize], batch
             bev.extend_from_slice(f.bev);
         }
         let (r, b) = det.inputs(&radar, &bev, chunk.len(), h, w)?;
-        detections.extend(det.detect(&r, b.as_ref())?);
+        for mut dets in det.detect(&r, b.as_ref())? {
+            if det.ego_exclusion {
+                drop_inside_ego(&mut dets, grid);
+            }
+            detections.push(dets);
+        }
     }
     let secs = start.elapsed().as_secs_f64();
     Ok(Inference { indices: indices.to_vec(), detections, fps: indices.len() as f64 / secs.max(1e-9) })
+}
+
+/// The share of a detection's area that may overlap the ego vehicle's outline before it is
+/// dropped ([`drop_inside_ego`]). A vehicle alongside the ego touches the outline at most; one
+/// a quarter inside it would stand in the ego's own doors.
+pub const EGO_OVERLAP_MAX: f32 = 0.25;
+
+/// Drops the detections that overlap the ego vehicle's outline (`radiate_io::radar::EGO_FRONT_M`
+/// and its siblings: 1 m ahead of the radar, 5 m behind, 1 m to either side) by more than
+/// [`EGO_OVERLAP_MAX`] of their area; `dets` are in the prepared pixels of `grid`.
+///
+/// Every real RADIATE radar image shows the ego's roof and tailgate as a bright blob behind
+/// the sensor, which RADIATE never annotates. Trained on synthetic data only, the demo's models
+/// put 10 of their 18 (radar only) and 28 of their 44 (mid fusion) detections at score >= 0.5
+/// on the fog_6_0 sample's 18 frames within 5 m of the sensor, centred on the blob or just
+/// beside it (docs/SYNTHETIC.md, "The ego vehicle").
+pub fn drop_inside_ego(dets: &mut Vec<Detection>, grid: &Grid) {
+    let m = grid.metres_per_pixel;
+    let (front, rear, half) =
+        (radiate_io::radar::EGO_FRONT_M, radiate_io::radar::EGO_REAR_M, radiate_io::radar::EGO_HALF_WIDTH_M);
+    let ego = coco_eval::obb::Obb::new(
+        grid.sensor_col as f32,
+        (grid.sensor_row + 0.5 * (rear - front) / m) as f32,
+        (2.0 * half / m) as f32,
+        ((front + rear) / m) as f32,
+        0.0,
+    );
+    dets.retain(|d| ego_share(&d.obb, &ego) <= EGO_OVERLAP_MAX);
+}
+
+/// The share of `b`'s area inside `ego`, from their rotated IoU (coco-eval's one implementation):
+/// `inter = iou (A + B) / (1 + iou)`.
+fn ego_share(b: &coco_eval::obb::Obb, ego: &coco_eval::obb::Obb) -> f32 {
+    let iou = coco_eval::obb::iou_rotated(b, ego);
+    let (a_b, a_e) = (b.area(), ego.area());
+    if iou <= 0.0 || a_b <= 0.0 {
+        return 0.0;
+    }
+    iou * (a_b + a_e) / (1.0 + iou) / a_b
 }
 
 /// COCO ground truth for `indices` (image id = flat index + 1, category id = class id + 1,
@@ -222,4 +266,40 @@ fn write_json(path: &Path, doc: &Value) -> Result<()> {
     let bytes = serde_json::to_vec(doc).expect("a JSON value always serialises");
     radiate_io::atomic::write_atomic(path, &bytes)
         .map_err(|source| DetectorError::Write { path: path.to_path_buf(), source })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use coco_eval::obb::Obb;
+
+    /// A vehicle-sized detection centred `x` m right of and `y` m ahead of the radar, on `grid`.
+    fn car(grid: &Grid, x: f64, y: f64, score: f32) -> Detection {
+        let m = grid.metres_per_pixel;
+        let (cx, cy) = (grid.sensor_col + x / m, grid.sensor_row - y / m);
+        Detection { obb: Obb::new(cx as f32, cy as f32, (1.8 / m) as f32, (4.5 / m) as f32, 0.0), class: 0, score }
+    }
+
+    #[test]
+    fn detections_inside_the_ego_are_dropped_and_vehicles_alongside_kept() {
+        let full = Grid::new((1152, 1152), (576.0, 576.0), 0.173611, 1, None).unwrap();
+        // Half resolution, cropped: the same metres must give the same verdicts.
+        let half = Grid::new((1152, 1152), (576.0, 576.0), 0.173611, 2, Some((100, 50, 300, 400))).unwrap();
+        for grid in [&full, &half] {
+            let mut dets = vec![
+                car(grid, 0.0, -2.5, 0.9),  // on the ego's roof: dropped
+                car(grid, 1.3, -2.5, 0.8),  // a third of it inside the outline: dropped
+                car(grid, 2.0, -2.5, 0.7),  // alongside, touching at most: kept
+                car(grid, 0.0, -8.0, 0.6),  // following 5.75 m behind the tailgate: kept
+                car(grid, -3.5, 20.0, 0.5), // ahead in the next lane: kept
+            ];
+            drop_inside_ego(&mut dets, grid);
+            let kept: Vec<f32> = dets.iter().map(|d| d.score).collect();
+            assert_eq!(kept, vec![0.7, 0.6, 0.5], "grid {grid:?}");
+        }
+        // The share is exact for axis-aligned boxes: 0.6 m of 1.8 m across, the whole length.
+        let ego = Obb::new(0.0, 2.0, 2.0, 6.0, 0.0);
+        let share = ego_share(&Obb::new(1.3, 2.5, 1.8, 4.5, 0.0), &ego);
+        assert!((share - 0.6 / 1.8).abs() < 1e-5, "{share}");
+    }
 }

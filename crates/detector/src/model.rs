@@ -41,6 +41,11 @@ pub struct Detector {
     pub backbone: FusionNet,
     /// The oriented two-stage head.
     pub head: OrientedHead,
+    /// Drop the detections whose centre lies inside the ego vehicle's outline
+    /// (`radiate_io::radar::inside_ego`) in [`crate::evaluate::infer`] and
+    /// [`crate::detect_sequence`]; on by default (RADIATE never annotates the ego, and no road
+    /// user can stand inside it).
+    pub ego_exclusion: bool,
     /// Where the tensors live.
     pub device: Device,
 }
@@ -53,7 +58,7 @@ impl Detector {
         let vb = VarBuilder::from_backend(backend, DType::F32, device.clone());
         let backbone = FusionNet::new(&cfg.backbone, vb.pp("backbone"))?;
         let head = OrientedHead::new(cfg.head.clone(), backbone.out_channels(), backbone.stride(), vb.pp("head"))?;
-        Ok(Self { varmap, backbone, head, device: device.clone() })
+        Ok(Self { varmap, backbone, head, ego_exclusion: true, device: device.clone() })
     }
 
     /// Builds the detector and loads its weights from `checkpoint_dir`: the weight average

@@ -90,7 +90,10 @@ pub fn detect_sequence(
             }
         };
         let (radar, bev) = det.inputs(&record[..n], &record[n..], 1, h, w)?;
-        let dets = det.detect(&radar, bev.as_ref())?.pop().unwrap_or_default();
+        let mut dets = det.detect(&radar, bev.as_ref())?.pop().unwrap_or_default();
+        if det.ego_exclusion {
+            crate::evaluate::drop_inside_ego(&mut dets, &grid);
+        }
         let detections = dets
             .iter()
             .map(|d| SourceDetection {

@@ -17,6 +17,24 @@ pub const POLAR_AZIMUTHS: u32 = 400;
 /// Polar image height: range bins, row 0 = 0 m (SDK `range_cells`, 576 x 0.173611 m = 100 m).
 pub const POLAR_RANGE_BINS: u32 = 576;
 
+/// The ego vehicle around the radar (metres in the radar frame): its roof reaches
+/// [`EGO_FRONT_M`] ahead of the antenna, [`EGO_REAR_M`] behind and [`EGO_HALF_WIDTH_M`] to either
+/// side. Measured on RADIATE's own images (the fog_6_0 sample's polar frames): the body's return
+/// lies within about +-20 degrees of straight behind at 2.6 m and fades out 3.6-5.7 m behind
+/// (docs/SYNTHETIC.md, "The ego vehicle"). RADIATE never annotates the ego, and no other road
+/// user can stand inside it.
+pub const EGO_FRONT_M: f64 = 1.0;
+/// See [`EGO_FRONT_M`].
+pub const EGO_REAR_M: f64 = 5.0;
+/// See [`EGO_FRONT_M`].
+pub const EGO_HALF_WIDTH_M: f64 = 1.0;
+
+/// Whether the point `x` m to the right of and `y` m ahead of the radar lies inside the ego
+/// vehicle's outline ([`EGO_FRONT_M`]).
+pub fn inside_ego(x: f64, y: f64) -> bool {
+    x.abs() < EGO_HALF_WIDTH_M && y < EGO_FRONT_M && y > -EGO_REAR_M
+}
+
 /// Radar images are `image`'s 8-bit grey buffer (row-major, `width * height` bytes).
 pub use image::GrayImage;
 

@@ -6,6 +6,8 @@ use std::f64::consts::TAU;
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 
+use radiate_io::radar::{EGO_FRONT_M, EGO_HALF_WIDTH_M, EGO_REAR_M};
+
 use super::scene::{self, Ground, Hit, Material, Solid, World};
 use super::weather::WeatherEffects;
 
@@ -105,20 +107,14 @@ pub(crate) fn render_polar(
     to_grey(&power, weather, &world.domain, rng)
 }
 
-/// The ego vehicle's body around the antenna, in the radar's frame (m): the roof reaches
-/// [`EGO_FRONT_M`] ahead of it and [`EGO_HALF_WIDTH_M`] to either side; behind, the return is
-/// full to [`EGO_REAR_FULL_M`] and falls linearly to nothing at [`EGO_REAR_END_M`] (the rear
-/// window and the tailgate drop away below the antenna). Measured on the real fog_6_0 sample's
-/// polar images (18 frames): within +-15 degrees of straight behind, the grey stays at 61-78
-/// out to 3.6 m and falls to the background (26) over 3.6-5.7 m; the bright sector is about
-/// +-20 degrees wide at 2.6 m, the width of a car (`radar.ego_rear`, docs/SYNTHETIC.md).
-const EGO_FRONT_M: f64 = 1.0;
-/// See [`EGO_FRONT_M`].
-const EGO_HALF_WIDTH_M: f64 = 1.0;
-/// See [`EGO_FRONT_M`].
+/// The ego vehicle's body around the antenna: its outline is `radiate_io::radar`'s
+/// ([`EGO_FRONT_M`]: 1 m ahead, 1 m to either side, 5 m behind); behind, the return is full to
+/// [`EGO_REAR_FULL_M`] and falls linearly to nothing at the outline's end (the rear window and
+/// the tailgate drop away below the antenna). Measured on the real fog_6_0 sample's polar images
+/// (18 frames): within +-15 degrees of straight behind, the grey stays at 61-78 out to 3.6 m and
+/// falls to the background (26) over 3.6-5.7 m; the bright sector is about +-20 degrees wide at
+/// 2.6 m, the width of a car (`radar.ego_rear`, docs/SYNTHETIC.md).
 const EGO_REAR_FULL_M: f64 = 3.5;
-/// See [`EGO_FRONT_M`].
-const EGO_REAR_END_M: f64 = 5.0;
 /// Power per metre of ray over the ego's body (noise units at R_REF): the roof, roof rails and
 /// tailgate below the antenna, seen through the elevation pattern at a few metres. [fit] to
 /// `radar.ego_rear` of the real sample.
@@ -133,15 +129,11 @@ fn ego_body(az: f64, profile: &mut [f64]) {
     for (b, v) in profile.iter_mut().enumerate() {
         let r = (b as f64 + 0.5) * RANGE_RES_M;
         let (ahead, side) = (r * c, r * s);
-        if side.abs() > EGO_HALF_WIDTH_M || ahead > EGO_FRONT_M || -ahead >= EGO_REAR_END_M {
+        if side.abs() > EGO_HALF_WIDTH_M || ahead > EGO_FRONT_M || -ahead >= EGO_REAR_M {
             break;
         }
         let behind = -ahead;
-        let w = if behind <= EGO_REAR_FULL_M {
-            1.0
-        } else {
-            (EGO_REAR_END_M - behind) / (EGO_REAR_END_M - EGO_REAR_FULL_M)
-        };
+        let w = if behind <= EGO_REAR_FULL_M { 1.0 } else { (EGO_REAR_M - behind) / (EGO_REAR_M - EGO_REAR_FULL_M) };
         *v += EGO_POWER_PER_M * w * RANGE_RES_M;
     }
 }

@@ -31,6 +31,10 @@ pub struct Args {
     /// Device: cpu or cuda:N.
     #[arg(long, default_value = "cpu")]
     pub device: String,
+    /// Keep the detections that overlap the ego vehicle's outline (dropped by default: RADIATE
+    /// never annotates the ego; `detector::evaluate::drop_inside_ego`).
+    #[arg(long)]
+    pub keep_ego: bool,
     /// Replace the outputs of an earlier run in --out (its JSON files and frames/*.png are
     /// deleted first, so no stale frame remains).
     #[arg(long)]
@@ -41,7 +45,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let ckpt = Checkpoint::open(&args.checkpoint)?;
     let seq = Sequence::open(&args.sequence)?;
     let device = detector::parse_device(&args.device)?;
-    let det = ckpt.load_detector(&device)?;
+    let mut det = ckpt.load_detector(&device)?;
+    det.ego_exclusion = !args.keep_ego;
     let frames_dir = args.out.join("frames");
     clear_earlier_run(&args.out, &frames_dir, args.force)?;
     std::fs::create_dir_all(&frames_dir).with_context(|| format!("creating {}", frames_dir.display()))?;

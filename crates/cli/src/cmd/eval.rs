@@ -244,6 +244,10 @@ pub struct ModelArgs {
     /// Device: cpu or cuda:N.
     #[arg(long, default_value = "cpu")]
     pub device: String,
+    /// Keep the detections that overlap the ego vehicle's outline (dropped by default: RADIATE
+    /// never annotates the ego; `detector::evaluate::drop_inside_ego`).
+    #[arg(long)]
+    pub keep_ego: bool,
 }
 
 /// The files `--data` mode writes into `--out`.
@@ -266,7 +270,8 @@ fn run_model(args: &ModelArgs, drop_images_without_gt: bool, force: bool) -> Res
     let split = args.split.clone().unwrap_or_else(|| cfg.data.eval_split.clone());
     let frames = dataset.split_frames(&split, drop_images_without_gt)?;
     let device = detector::parse_device(&args.device)?;
-    let det = ckpt.load_detector(&device)?;
+    let mut det = ckpt.load_detector(&device)?;
+    det.ego_exclusion = !args.keep_ego;
     let inference = evaluate::infer(&det, &dataset, &frames, cfg.data.batch_size)?;
     let ev = evaluate::evaluate(&dataset, &inference, drop_images_without_gt)?;
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
