@@ -89,6 +89,9 @@ pub(crate) fn scan(
         scene::cast(o, dir, setup.max_range, &solids, &mut hits);
         let (sa, ca) = az.sin_cos();
         for (ring, &tan_e) in tans.iter().enumerate() {
+            if on_roof(sa, ca, tan_e) {
+                continue;
+            }
             let Some((mut d, intensity)) = first_return(world, o, dir, tan_e, &hits, setup, weather, rng) else {
                 continue;
             };
@@ -129,6 +132,28 @@ pub(crate) fn scan(
         }
     }
     points
+}
+
+/// Height of the ego's roof below the Lidar (m). A downward beam meets the roof plane
+/// `ROOF_BELOW_M / tan(-elevation)` away; where that lies inside the ego's outline
+/// (`radiate_io::radar::EGO_FRONT_M`: 1 m ahead and to either side, 5 m behind) the roof stops
+/// it, and it gives no scene point ([`on_roof`]). [fit] to the real fog_6_0 sample's points per
+/// ring beyond 1.8 m: rings 0-7 (-30.7 to -21.3 degrees) return 8-190 points per scan against
+/// 600-1,100 for rings 12-31, ring 8 (-20.0 degrees) 591, and within 45 degrees of straight
+/// behind nothing below ring 13 and 0-74 per ring up to ring 19 (-5.3 degrees) against 223 on
+/// ring 20 (docs/SYNTHETIC.md, "The ego vehicle"). 0.375 m stops rings 0-7 all round (they
+/// meet the roof within 0.96 m), ring 8 within 76 degrees of straight back, and straight back
+/// every ring up to 19 (4.0 m out).
+const ROOF_BELOW_M: f64 = 0.375;
+
+/// Whether the beam at azimuth (sin, cos) `sa`, `ca` (clockwise from forward) with elevation
+/// tangent `tan_e` ends on the ego's own roof ([`ROOF_BELOW_M`]).
+fn on_roof(sa: f64, ca: f64, tan_e: f64) -> bool {
+    if tan_e >= 0.0 {
+        return false;
+    }
+    let d = ROOF_BELOW_M / -tan_e;
+    radiate_io::radar::inside_ego(d * sa, d * ca)
 }
 
 /// Horizontal distance and intensity (0-255) of the first return of the beam with elevation
@@ -207,6 +232,24 @@ fn first_return(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_roof_stops_the_lowest_rings_all_round_and_ring_8_behind() {
+        let tan = |k: usize| elevation_deg(k).to_radians().tan();
+        for az_deg in [0.0f64, 45.0, 90.0, 180.0, 270.0] {
+            let (sa, ca) = az_deg.to_radians().sin_cos();
+            assert!((0..8).all(|k| on_roof(sa, ca, tan(k))), "rings 0-7 at {az_deg} degrees");
+            // Ring 16 (-9.3 degrees) meets the roof plane 2.3 m out: only behind is that roof.
+            assert_eq!(on_roof(sa, ca, tan(16)), az_deg == 180.0, "ring 16 at {az_deg} degrees");
+            // Ring 20 (-4.0 degrees): 5.4 m out, beyond the tailgate; upward rings never.
+            assert!(!on_roof(sa, ca, tan(20)) && !on_roof(sa, ca, tan(31)), "rings 20, 31 at {az_deg}");
+        }
+        let ring8 = |az_deg: f64| {
+            let (sa, ca) = az_deg.to_radians().sin_cos();
+            on_roof(sa, ca, tan(8))
+        };
+        assert!(ring8(180.0) && ring8(120.0) && !ring8(90.0) && !ring8(0.0));
+    }
 
     #[test]
     fn hdl32e_elevations() {
