@@ -334,20 +334,24 @@ fn bad_config_is_a_bad_input_error() {
 fn bev_command_writes_the_three_channel_png() {
     let tmp = tempfile::tempdir().unwrap();
     let csv = tmp.path().join("scan.csv");
-    // Three points (no header): one next to the sensor, one 10 m ahead, one on the ground (dropped).
-    std::fs::write(&csv, "0.05,0.05,0.5,200,10\n0.05,10.0,2.5,17,20\n5.0,5.0,-1.8,90,0\n").unwrap();
+    // Four points (no header): one on the ego's roof (within 1.8 m: dropped), one 2.05 m to the
+    // right, one 10 m ahead, one on the ground (dropped).
+    std::fs::write(&csv, "0.05,0.05,0.5,200,10\n2.05,0.05,0.5,200,10\n0.05,10.0,2.5,17,20\n5.0,5.0,-1.8,90,0\n")
+        .unwrap();
     let png = tmp.path().join("bev.png");
     let (code, stdout, err) = radfuse(&["bev", csv.to_str().unwrap(), "--out", png.to_str().unwrap()]);
     assert_eq!(code, 0, "{err}");
-    assert!(stdout.contains("3 points, 2 occupied cells"), "{stdout}");
+    assert!(stdout.contains("4 points, 2 occupied cells"), "{stdout}");
     let decoder = png::Decoder::new(std::io::BufReader::new(std::fs::File::open(&png).unwrap()));
     let mut reader = decoder.read_info().unwrap();
     let mut buf = vec![0; reader.output_buffer_size().unwrap()];
     let info = reader.next_frame(&mut buf).unwrap();
     assert_eq!((info.width, info.height, info.color_type), (1152, 1152, png::ColorType::Rgb));
     let px = |row: usize, col: usize| buf[(row * 1152 + col) * 3..(row * 1152 + col) * 3 + 3].to_vec();
-    // (0.05, 0.05): col floor(0.288 + 576) = 576, row floor(576 - 0.288) = 575; z 0.5 m -> 128.
-    assert_eq!(px(575, 576), [255, 128, 200]);
+    // (2.05, 0.05): col floor(11.808 + 576) = 587, row floor(576 - 0.288) = 575; z 0.5 m -> 128.
+    assert_eq!(px(575, 587), [255, 128, 200]);
+    // (0.05, 0.05) is the ego's own return: its cell stays empty.
+    assert_eq!(px(575, 576), [0, 0, 0]);
     // (0.05, 10.0): row floor(576 - 57.6) = 518; z 2.5 m -> 255.
     assert_eq!(px(518, 576), [255, 255, 17]);
     // An existing output is not overwritten without --force.
