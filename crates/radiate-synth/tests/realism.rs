@@ -20,8 +20,10 @@ fn measures_the_real_fixture() {
     // annotations.json: frames 1 and 7 hold a bus and a car, frame 11 a bus and two cars.
     assert!((m.values["radar.objects_per_frame"] - 7.0 / 3.0).abs() < 1e-9);
     assert_eq!(m.boxes, 7);
-    // `wc -l` of velo_lidar/000018.csv, 000030.csv, 000040.csv: 20265, 21882, 20392.
-    assert!((m.values["lidar.points_per_scan"] - (20265.0 + 21882.0 + 20392.0) / 3.0).abs() < 1e-6);
+    // `wc -l` of velo_lidar/000018.csv, 000030.csv, 000040.csv: 20265, 21882, 20392, of which
+    // 5781, 5744, 5570 lie within 1.8 m of the Lidar (the ego's own returns, not counted; numpy:
+    // `x * x + y * y < 1.8f32 ** 2` in float64 of the float32 values).
+    assert!((m.values["lidar.points_per_scan"] - (14484.0 + 16138.0 + 14822.0) / 3.0).abs() < 1e-6);
     let rings = m.values["lidar.rings_per_scan"];
     assert!(rings > 20.0 && rings <= 32.0, "rings {rings}");
     // The median grey of these frames is 20-23 (docs/SYNTHETIC.md histogram table).
