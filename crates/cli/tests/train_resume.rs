@@ -111,6 +111,40 @@ fn resume_is_exact_and_checkpoints_serve_eval_and_detect() {
     assert_eq!(metrics["stats"].as_array().unwrap().len(), 12);
     assert!(metrics["ap50"].is_number());
     assert!(root.join("eval/pr.png").is_file() && root.join("eval/detections.json").is_file());
+    // --keep-ego keeps what the default drops: the detections overlapping the ego's outline (1 m
+    // ahead of the sensor, 5 m behind, 1 m to each side), so every extra one reaches into it.
+    radfuse(&[
+        "eval",
+        "--data",
+        &p("prep"),
+        "--split",
+        "test",
+        "--checkpoint",
+        &full_run,
+        "--out",
+        &p("eval-keep"),
+        "--keep-ego",
+    ]);
+    let dets = |dir: &str| -> Vec<serde_json::Value> {
+        serde_json::from_slice(&std::fs::read(root.join(dir).join("detections.json")).unwrap()).unwrap()
+    };
+    let (dropped, kept) = (dets("eval"), dets("eval-keep"));
+    assert!(dropped.iter().all(|d| kept.contains(d)), "the default keeps a detection --keep-ego does not");
+    let grid: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(root.join("prep/dataset.json")).unwrap()).unwrap();
+    let (col, row, m) = (
+        grid["grid"]["sensor_col"].as_f64().unwrap(),
+        grid["grid"]["sensor_row"].as_f64().unwrap(),
+        grid["grid"]["metres_per_pixel"].as_f64().unwrap(),
+    );
+    for d in kept.iter().filter(|d| !dropped.contains(d)) {
+        let b = d["bbox"].as_array().unwrap();
+        let (x, y) = ((b[0].as_f64().unwrap() - col) * m, (row - b[1].as_f64().unwrap()) * m);
+        let half_diagonal = 0.5 * b[2].as_f64().unwrap().hypot(b[3].as_f64().unwrap()) * m;
+        // Distance from the box centre to the outline: no overlap is possible beyond the half diagonal.
+        let (dx, dy) = ((x.abs() - 1.0).max(0.0), (y - 1.0).max(-5.0 - y).max(0.0));
+        assert!(dx.hypot(dy) <= half_diagonal + 1e-6, "dropped a detection clear of the ego: {d}");
+    }
     let seq = std::fs::read_dir(root.join("raw")).unwrap().next().unwrap().unwrap().path();
     radfuse(&["detect", "--checkpoint", &full_run, "--sequence", &seq.to_string_lossy(), "--out", &p("det")]);
     let det: serde_json::Value =
