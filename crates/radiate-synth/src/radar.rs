@@ -176,7 +176,8 @@ fn trace(
             let reflect = h.reflect * world.domain.reflectivity[h.material.index()];
             // The elevation pattern dims what lies below (or above) the beam: low objects and
             // the ground near the sensor.
-            let g_el = elevation_gain(h.z0, h.z1, h.d_in);
+            let (z0, z1) = return_span(h);
+            let g_el = elevation_gain(z0, z1, h.d_in);
             let ret = g_el * reflect * (props.radar_facing * c.powi(props.facing_exp) + props.radar_diffuse * c);
             if ret > 0.0 {
                 // A surface return spreads over the bin it starts in and the next one.
@@ -300,7 +301,8 @@ fn ghosts(
             } else {
                 gp.radar_volume * depth
             };
-            let ret = elevation_gain(g.z0, g.z1, d)
+            let (z0, z1) = return_span(g);
+            let ret = elevation_gain(z0, z1, d)
                 * reflect
                 * (gp.radar_facing * c.powi(gp.facing_exp) + gp.radar_diffuse * c + volume);
             profile[b] += ret * t;
@@ -330,6 +332,29 @@ fn passage(h: &Hit) -> (f64, f64) {
 fn crossing(h: &Hit) -> f64 {
     let (transmit, extinction) = passage(h);
     if h.material.props().radar_volume > 0.0 { transmit * (-extinction * (h.d_out - h.d_in)).exp() } else { transmit }
+}
+
+/// Top of the heights a car returns from (m): its radar scattering centres are the bumpers,
+/// the wheel houses, the lamps and the lower edges of the body (Buhren and Yang, "Simulation of
+/// automotive radar target lists using a novel approach of object representation", IEEE IV
+/// 2006; Schuler, Becker and Wiesbeck, "Extraction of virtual scattering centers of vehicles by
+/// ray-tracing simulations", IEEE Trans. Antennas Propag. 2008), not the roofline, which a
+/// radar 1.9 m up sees at grazing incidence. Seen through the elevation pattern that dims a
+/// near car most: at 10 m its return falls by 8 dB against one taken at the roof, at 60 m by
+/// 0.5 dB. The real sample's cars: box 95th-percentile grey 64 / 73 / 104 within 20 m / 20-40 m
+/// / 40-70 m, synthetic 95 / 111 / 113 with the roofline and 80 / 100 / 110 with this
+/// (docs/SYNTHETIC.md, session 33).
+const VEHICLE_SCATTER_TOP_M: f64 = 1.0;
+
+/// The heights an object returns from, for the elevation pattern: a vehicle lower than the
+/// antenna (a car) returns from [`VEHICLE_SCATTER_TOP_M`] down; taller vehicles (vans, buses,
+/// trucks) and every other object from their whole height.
+fn return_span(h: &Hit) -> (f64, f64) {
+    if h.material == Material::Vehicle && h.z1 < ANTENNA_HEIGHT_M {
+        (h.z0, h.z1.min(VEHICLE_SCATTER_TOP_M))
+    } else {
+        (h.z0, h.z1)
+    }
 }
 
 /// Height of the antenna above the road (m; the sensor on the car's roof).
@@ -789,6 +814,21 @@ pub fn resample_direct(polar: &[u8]) -> Vec<u8> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_car_returns_from_its_lower_body_and_a_bus_from_its_whole_height() {
+        let hit =
+            |material, z1| Hit { d_in: 10.0, d_out: 14.5, cos_in: 1.0, z0: 0.0, z1, material, reflect: 1.0, solid: 0 };
+        assert_eq!(return_span(&hit(Material::Vehicle, 1.5)), (0.0, VEHICLE_SCATTER_TOP_M));
+        assert_eq!(return_span(&hit(Material::Vehicle, 3.2)), (0.0, 3.2));
+        assert_eq!(return_span(&hit(Material::Wall, 1.2)), (0.0, 1.2));
+        // The car's return 10 m away, against its roofline's: the elevation pattern at 5.1
+        // degrees below the beam (0.9 m down) instead of 2.3 (0.4 m down).
+        let (low, roof) = (elevation_gain(0.0, 1.0, 10.0), elevation_gain(0.0, 1.5, 10.0));
+        assert!(low < 0.25 * roof, "{low} {roof}");
+        let (low, roof) = (elevation_gain(0.0, 1.0, 60.0), elevation_gain(0.0, 1.5, 60.0));
+        assert!(low > 0.6 * roof, "{low} {roof}");
+    }
 
     #[test]
     fn ego_body_lies_behind_the_antenna_within_the_car_outline() {
