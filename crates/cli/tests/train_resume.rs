@@ -142,7 +142,8 @@ fn resume_is_exact_and_checkpoints_serve_eval_and_detect() {
         let (x, y) = ((b[0].as_f64().unwrap() - col) * m, (row - b[1].as_f64().unwrap()) * m);
         let half_diagonal = 0.5 * b[2].as_f64().unwrap().hypot(b[3].as_f64().unwrap()) * m;
         // Distance from the box centre to the outline: no overlap is possible beyond the half diagonal.
-        let (dx, dy) = ((x.abs() - 1.0).max(0.0), (y - 1.0).max(-5.0 - y).max(0.0));
+        use radiate_io::radar::{EGO_FRONT_M, EGO_HALF_WIDTH_M, EGO_REAR_M};
+        let (dx, dy) = ((x.abs() - EGO_HALF_WIDTH_M).max(0.0), (y - EGO_FRONT_M).max(-EGO_REAR_M - y).max(0.0));
         assert!(dx.hypot(dy) <= half_diagonal + 1e-6, "dropped a detection clear of the ego: {d}");
     }
     let seq = std::fs::read_dir(root.join("raw")).unwrap().next().unwrap().unwrap().path();

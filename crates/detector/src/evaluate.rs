@@ -67,14 +67,13 @@ pub const EGO_OVERLAP_MAX: f32 = 0.25;
 /// on the fog_6_0 sample's 18 frames within 5 m of the sensor, centred on the blob or just
 /// beside it (docs/SYNTHETIC.md, "The ego vehicle").
 pub fn drop_inside_ego(dets: &mut Vec<Detection>, grid: &Grid) {
+    use radiate_io::radar::{EGO_FRONT_M, EGO_HALF_WIDTH_M, EGO_REAR_M};
     let m = grid.metres_per_pixel;
-    let (front, rear, half) =
-        (radiate_io::radar::EGO_FRONT_M, radiate_io::radar::EGO_REAR_M, radiate_io::radar::EGO_HALF_WIDTH_M);
     let ego = coco_eval::obb::Obb::new(
         grid.sensor_col as f32,
-        (grid.sensor_row + 0.5 * (rear - front) / m) as f32,
-        (2.0 * half / m) as f32,
-        ((front + rear) / m) as f32,
+        (grid.sensor_row + 0.5 * (EGO_REAR_M - EGO_FRONT_M) / m) as f32,
+        (2.0 * EGO_HALF_WIDTH_M / m) as f32,
+        ((EGO_FRONT_M + EGO_REAR_M) / m) as f32,
         0.0,
     );
     dets.retain(|d| ego_share(&d.obb, &ego) <= EGO_OVERLAP_MAX);

@@ -41,10 +41,10 @@ pub struct Detector {
     pub backbone: FusionNet,
     /// The oriented two-stage head.
     pub head: OrientedHead,
-    /// Drop the detections whose centre lies inside the ego vehicle's outline
-    /// (`radiate_io::radar::inside_ego`) in [`crate::evaluate::infer`] and
-    /// [`crate::detect_sequence`]; on by default (RADIATE never annotates the ego, and no road
-    /// user can stand inside it).
+    /// Drop the detections that overlap the ego vehicle's outline by more than
+    /// [`crate::evaluate::EGO_OVERLAP_MAX`] of their area ([`crate::evaluate::drop_inside_ego`])
+    /// in [`crate::evaluate::infer`] and [`crate::detect_sequence`]; on by default (RADIATE
+    /// never annotates the ego, and no road user can stand inside it).
     pub ego_exclusion: bool,
     /// Where the tensors live.
     pub device: Device,

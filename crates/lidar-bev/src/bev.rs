@@ -428,14 +428,14 @@ impl Raster {
     }
 }
 
-/// The fast path: quantises each point and keeps per-cell maxima directly in the u8 planes
-/// (valid because both encodings are monotone). `out` must be zeroed, `3 * H * W` of `raster`.
 /// Whether `p` (Lidar frame) is one of the ego vehicle's own returns ([`BevConfig::ego_radius_m`]).
 #[inline]
 pub fn is_ego(p: &Point, cfg: &BevConfig) -> bool {
     p.x * p.x + p.y * p.y < cfg.ego_radius_m * cfg.ego_radius_m
 }
 
+/// The fast path: quantises each point and keeps per-cell maxima directly in the u8 planes
+/// (valid because both encodings are monotone). `out` must be zeroed, `3 * H * W` of `raster`.
 fn bin_points(points: &[Point], cfg: &BevConfig, raster: &Raster, out: &mut [u8]) {
     let n_cells = raster.width * raster.height;
     let (occupancy, rest) = out.split_at_mut(n_cells);

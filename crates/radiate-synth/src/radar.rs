@@ -6,7 +6,7 @@ use std::f64::consts::TAU;
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 
-use radiate_io::radar::{EGO_FRONT_M, EGO_HALF_WIDTH_M, EGO_REAR_M};
+use radiate_io::radar::{EGO_REAR_M, inside_ego};
 
 use super::scene::{self, Ground, Hit, Material, Solid, World};
 use super::weather::WeatherEffects;
@@ -108,7 +108,7 @@ pub(crate) fn render_polar(
 }
 
 /// The ego vehicle's body around the antenna: its outline is `radiate_io::radar`'s
-/// ([`EGO_FRONT_M`]: 1 m ahead, 1 m to either side, 5 m behind); behind, the return is full to
+/// ([`radiate_io::radar::EGO_FRONT_M`]: 1 m ahead, 1 m to either side, 5 m behind); behind, the return is full to
 /// [`EGO_REAR_FULL_M`] and falls linearly to nothing at the outline's end (the rear window and
 /// the tailgate drop away below the antenna). Measured on the real fog_6_0 sample's polar images
 /// (18 frames): within +-15 degrees of straight behind, the grey stays at 61-78 out to 3.6 m and
@@ -122,14 +122,14 @@ const EGO_POWER_PER_M: f64 = 300.0;
 
 /// Adds the ego body's return to one sub-ray's `profile` (the ray at azimuth `az`, rad clockwise
 /// from forward): a return along the ray, per range bin, wherever the bin's centre lies over the
-/// body ([`EGO_FRONT_M`]). Every real RADIATE image carries it; RADIATE never annotates the ego,
+/// body ([`radiate_io::radar::EGO_FRONT_M`]). Every real RADIATE image carries it; RADIATE never annotates the ego,
 /// so a detector has to learn that the blob behind the sensor is no vehicle.
 fn ego_body(az: f64, profile: &mut [f64]) {
     let (s, c) = az.sin_cos();
     for (b, v) in profile.iter_mut().enumerate() {
         let r = (b as f64 + 0.5) * RANGE_RES_M;
         let (ahead, side) = (r * c, r * s);
-        if side.abs() > EGO_HALF_WIDTH_M || ahead > EGO_FRONT_M || -ahead >= EGO_REAR_M {
+        if !inside_ego(side, ahead) {
             break;
         }
         let behind = -ahead;
