@@ -57,8 +57,9 @@ fn listed_frames_without_files_are_unavailable() {
 fn objects_per_frame() {
     let seq = open();
     let ann = seq.annotations().unwrap();
-    // /work/shared/radiate/README.md: 17 tracks, 714 frames; radar frames 1-18 have 2-3 boxes,
-    // one bus and one or two cars. Track ids per frame read from annotations.json with python.
+    // The fixture's annotations.json (tests/fixtures/tiny_foggy/README.md): 17 tracks, 714
+    // frames; radar frames 1-18 have 2-3 boxes, one bus and one or two cars. Track ids per frame
+    // read from annotations.json with python.
     assert_eq!(ann.n_tracks(), 17);
     assert_eq!(ann.n_frames(), 714);
     for frame in 1..=18u32 {
