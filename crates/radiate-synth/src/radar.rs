@@ -24,12 +24,16 @@ pub const CART_SIZE: usize = 1152;
 const SUB_RAYS: usize = 4;
 /// Range of the reference for the range law (m): a target there keeps its material power.
 const R_REF: f64 = 20.0;
-/// Exponent of the range law of the displayed power, `(R_REF / r)^RANGE_EXP`: 0, the Navtech
-/// output range-compensated for extended targets. [fit] with the elevation pattern
-/// ([`ELEVATION_SIGMA_DEG`]) to the real sample's bright pixels per range band; 0.6 (fitted to
-/// the far-range mean grey alone, before the elevation pattern) left the 40-70 m band with half
-/// the real sample's bright pixels.
-const RANGE_EXP: f64 = 0.0;
+/// Exponent of the range law of the displayed power, `(R_REF / r)^RANGE_EXP`: 0.5, the Navtech
+/// output range-compensated for all but a square root of the range. [fit] with the elevation
+/// pattern ([`ELEVATION_SIGMA_DEG`]) to the real sample's bright pixels per range band
+/// (`radar.bright_5_20m` ... `radar.bright_70_100m`). Session 23 had fitted 0 (0.6, fitted to
+/// the far-range mean grey alone before the elevation pattern, left the 40-70 m band with half
+/// the real sample's bright pixels). Once the range skirts (which grow with the range) and the
+/// ghosts were in, 0 left the 70-100 m band with 1.86x the real share; 0.5 gives 1.06x there, and
+/// 0.96x, 0.73x and 1.25x in the nearer bands (0.35: 1.27x at 70-100 m; 0.75: 0.62x at 40-70 m;
+/// 8 x 12 synthetic frames, docs/SYNTHETIC.md, session 34).
+const RANGE_EXP: f64 = 0.5;
 /// Main-lobe Gaussian sigma of the two-way power pattern, in columns (0.9 degrees each): the
 /// CTS350-X datasheet's horizontal beamwidth of 1.8 degrees is the one-way -3 dB width, so the
 /// two-way pattern is 1.8 / sqrt(2) = 1.27 degrees = 1.41 columns FWHM, sigma = 1.41 / 2.355.
@@ -53,6 +57,15 @@ const LOW_OBJECT_M: f64 = 1.7;
 /// to the histogram of the real sample, docs/SYNTHETIC.md).
 const GREY_PER_DB: f64 = 3.4;
 const NOISE_GREY: f64 = 23.0;
+/// Mean receiver noise power, in the units of the scene's backscatter (each sequence's
+/// `randomise.noise_floor` factor times this): 0.7, 1.5 dB under the level the scene's units were
+/// first scaled to. [fit] to the real sample's background once the ground's textured clutter,
+/// the range skirts and the ghosts had been added on top of it: at 1.0 the background was
+/// brighter and less spiky than the real one (`radar.grey_p50` 24 against 21,
+/// `radar.speckle_k_shape` 1.12 against 0.76); at 0.7 the textured ground shows through the
+/// noise as the real clutter does (19.9 and 0.80 on 8 x 12 synthetic frames; docs/SYNTHETIC.md,
+/// session 34).
+const NOISE_POWER: f64 = 0.7;
 /// Per-column receiver gain jitter (dB, standard deviation): the vertical streaks of real polar
 /// images.
 const COLUMN_JITTER_DB: f64 = 0.8;
@@ -394,11 +407,13 @@ const KERB_SIGMA: f64 = 10.0;
 /// synthetic before; `radar.bright_fraction` 0.032 against 0.022).
 const VERGE_SIGMA: f64 = 12.0;
 
-/// Range point response, power sigma in bins (~0.43 m FWHM): the FMCW range FFT's windowed main
-/// lobe spreads a point target over neighbouring bins. 1.05 bins is the width whose speckle
+/// Range point response, power sigma in bins (~0.37 m FWHM): the FMCW range FFT's windowed main
+/// lobe spreads a point target over neighbouring bins. 0.9 bins is the width whose speckle
 /// reproduces the real sample's correlation of neighbouring range bins (`radar.speckle_corr_range`
-/// of `radfuse synth-report`: 0.74 at one bin, 0.42 at two), docs/SYNTHETIC.md.
-const RANGE_SIGMA_BINS: f64 = 1.05;
+/// of `radfuse synth-report`: 0.731 real, 0.75 synthetic; 1.05 bins, fitted before the range
+/// skirts were added, now gives 0.79) and the shoulder of its point response along the range
+/// (`radar.peak_drop_range_3`: 36.5 real, 37 synthetic, 32 at 1.05), docs/SYNTHETIC.md, session 34.
+const RANGE_SIGMA_BINS: f64 = 0.9;
 /// Half width of the range main lobe's kernel (bins).
 const RANGE_HALF: usize = 12;
 
@@ -678,7 +693,8 @@ fn to_grey(power: &[f64], weather: &WeatherEffects, domain: &scene::Domain, rng:
     let (mut n_re, mut n_im) = (vec![0f64; n], vec![0f64; n]);
     for b in 0..RANGE_BINS {
         let r = (b as f64 + 0.5) * RANGE_RES_M;
-        let floor = domain.noise_floor
+        let floor = NOISE_POWER
+            * domain.noise_floor
             * (1.0 + 40.0 * (-(b as f64) / 2.5).exp() - if r > 80.0 { 0.45 * (r - 80.0) / 20.0 } else { 0.0 });
         let amp = floor.max(0.0).sqrt();
         for a in 0..AZIMUTHS {
@@ -705,50 +721,59 @@ fn to_grey(power: &[f64], weather: &WeatherEffects, domain: &scene::Domain, rng:
     out
 }
 
-/// Polar -> Cartesian bilinear resampling table: for each Cartesian pixel, the polar cell of its
-/// top-left neighbour and the fixed-point (x256) fractions in range and azimuth.
+/// Polar -> Cartesian resampling table: for each Cartesian pixel, the polar cell of the range
+/// bin nearest to it and of its azimuth's first neighbour, and the fixed-point (x256) fraction
+/// in azimuth. Linear in azimuth, nearest in range: that is how the real sample's Cartesian
+/// images relate to its polar ones. Resampling each real polar frame both ways and measuring the
+/// Cartesian pixels' correlation along the line of sight (`radar.cart_corr_radial` of `radfuse
+/// synth-report`: 0.66 on the shipped Cartesian images), bilinear gives 0.74 (it averages
+/// neighbouring range bins), nearest in range 0.68; across the line of sight both match (0.59-0.63
+/// against 0.61). docs/SYNTHETIC.md, session 34.
 pub struct CartesianLut {
     entries: Vec<LutEntry>,
 }
 
 #[derive(Clone, Copy)]
 struct LutEntry {
-    /// Polar index (row * AZIMUTHS + col) of the first neighbour; u32::MAX = outside 100 m.
+    /// Polar index (row * AZIMUTHS + col) of the first azimuth neighbour in the nearest range
+    /// bin; u32::MAX = outside 100 m.
     base: u32,
-    /// Column of the azimuth neighbour (wraps to 0 after 399).
+    /// Column of the second azimuth neighbour (wraps to 0 after 399).
     col1: u16,
-    /// Range fraction x256.
-    fr: u16,
     /// Azimuth fraction x256.
     fa: u16,
 }
 
+/// The polar cell a Cartesian pixel reads: its nearest range bin and its azimuth's first
+/// neighbour, with the fraction towards the second; `None` outside the last range bin. Pixel
+/// (col, row) is at x = (col - 576) * res (right), y = (576 - row) * res (forward); polar row i
+/// is centred at (i + 0.5) * res, polar column j at j * 0.9 degrees clockwise from forward.
+fn polar_cell(row: usize, col: usize) -> Option<(usize, usize, f64)> {
+    let c = (CART_SIZE / 2) as f64;
+    let x = col as f64 - c;
+    let y = c - row as f64;
+    let rr = (x * x + y * y).sqrt() - 0.5;
+    if rr >= (RANGE_BINS - 1) as f64 {
+        return None;
+    }
+    let r0 = rr.max(0.0).round() as usize;
+    let az = scene::wrap_tau(x.atan2(y)) / TAU * AZIMUTHS as f64;
+    Some((r0, (az.floor() as usize) % AZIMUTHS, az - az.floor()))
+}
+
 impl CartesianLut {
-    /// The table for the SDK geometry: pixel (col, row) is at x = (col - 576) * res (right),
-    /// y = (576 - row) * res (forward); polar row i is centred at (i + 0.5) * res, polar column
-    /// j at j * 0.9 degrees clockwise from forward.
+    /// The table for the SDK geometry ([`polar_cell`]).
     pub fn new() -> Self {
-        let c = (CART_SIZE / 2) as f64;
         let mut entries = Vec::with_capacity(CART_SIZE * CART_SIZE);
         for row in 0..CART_SIZE {
             for col in 0..CART_SIZE {
-                let x = col as f64 - c;
-                let y = c - row as f64;
-                let rr = (x * x + y * y).sqrt() - 0.5;
-                if rr >= (RANGE_BINS - 1) as f64 {
-                    entries.push(LutEntry { base: u32::MAX, col1: 0, fr: 0, fa: 0 });
-                    continue;
-                }
-                let rr = rr.max(0.0);
-                let az = scene::wrap_tau(x.atan2(y)) / TAU * AZIMUTHS as f64;
-                let (r0, a0) = (rr.floor() as usize, (az.floor() as usize) % AZIMUTHS);
-                let fr = ((rr - r0 as f64) * 256.0).round() as u16;
-                let fa = ((az - az.floor()) * 256.0).round() as u16;
-                entries.push(LutEntry {
-                    base: (r0 * AZIMUTHS + a0) as u32,
-                    col1: ((a0 + 1) % AZIMUTHS) as u16,
-                    fr,
-                    fa,
+                entries.push(match polar_cell(row, col) {
+                    None => LutEntry { base: u32::MAX, col1: 0, fa: 0 },
+                    Some((r0, a0, fa)) => LutEntry {
+                        base: (r0 * AZIMUTHS + a0) as u32,
+                        col1: ((a0 + 1) % AZIMUTHS) as u16,
+                        fa: (fa * 256.0).round() as u16,
+                    },
                 });
             }
         }
@@ -764,14 +789,10 @@ impl CartesianLut {
             }
             let base = e.base as usize;
             let row0 = base - base % AZIMUTHS;
-            let p00 = polar[base] as u32;
-            let p01 = polar[row0 + e.col1 as usize] as u32;
-            let p10 = polar[base + AZIMUTHS] as u32;
-            let p11 = polar[row0 + AZIMUTHS + e.col1 as usize] as u32;
-            let (fr, fa) = (e.fr as u32, e.fa as u32);
-            let near = p00 * (256 - fa) + p01 * fa;
-            let far = p10 * (256 - fa) + p11 * fa;
-            *o = ((near * (256 - fr) + far * fr + 32768) >> 16) as u8;
+            let p0 = polar[base] as u32;
+            let p1 = polar[row0 + e.col1 as usize] as u32;
+            let fa = e.fa as u32;
+            *o = ((p0 * (256 - fa) + p1 * fa + 128) >> 8) as u8;
         }
         out
     }
@@ -783,29 +804,17 @@ impl Default for CartesianLut {
     }
 }
 
-/// The same resampling without the table: per pixel, the square root, `atan2` and bilinear
+/// The same resampling without the table: per pixel, the square root, `atan2` and the azimuth
 /// weights in f64 (the slow path [`CartesianLut`] replaces; kept for its test and bench).
 /// Differs from the table by at most one grey level (fixed-point fractions).
 pub fn resample_direct(polar: &[u8]) -> Vec<u8> {
-    let c = (CART_SIZE / 2) as f64;
     let mut out = vec![0u8; CART_SIZE * CART_SIZE];
     for row in 0..CART_SIZE {
         for col in 0..CART_SIZE {
-            let x = col as f64 - c;
-            let y = c - row as f64;
-            let rr = (x * x + y * y).sqrt() - 0.5;
-            if rr >= (RANGE_BINS - 1) as f64 {
-                continue;
+            if let Some((r0, a0, fa)) = polar_cell(row, col) {
+                let p = |a: usize| polar[r0 * AZIMUTHS + a] as f64;
+                out[row * CART_SIZE + col] = (p(a0) * (1.0 - fa) + p((a0 + 1) % AZIMUTHS) * fa).round() as u8;
             }
-            let rr = rr.max(0.0);
-            let az = scene::wrap_tau(x.atan2(y)) / TAU * AZIMUTHS as f64;
-            let (r0, a0) = (rr.floor() as usize, (az.floor() as usize) % AZIMUTHS);
-            let a1 = (a0 + 1) % AZIMUTHS;
-            let (fr, fa) = (rr - r0 as f64, az - az.floor());
-            let p = |r: usize, a: usize| polar[r * AZIMUTHS + a] as f64;
-            let near = p(r0, a0) * (1.0 - fa) + p(r0, a1) * fa;
-            let far = p(r0 + 1, a0) * (1.0 - fa) + p(r0 + 1, a1) * fa;
-            out[row * CART_SIZE + col] = (near * (1.0 - fr) + far * fr).round() as u8;
         }
     }
     out
@@ -987,6 +996,30 @@ mod tests {
         let d90 = world_dir(std::f64::consts::FRAC_PI_2, std::f64::consts::FRAC_PI_2);
         assert!(d0[0].abs() < 1e-12 && (d0[1] - 1.0).abs() < 1e-12);
         assert!((d90[0] - 1.0).abs() < 1e-12 && d90[1].abs() < 1e-12);
+    }
+
+    #[test]
+    fn lut_takes_the_nearest_range_bin_and_interpolates_azimuth() {
+        // Range bins alternately 0 and 200, the same over every azimuth: each pixel takes one
+        // bin's value, never their mean, and the pixel at distance d (px) from the sensor the
+        // bin centred nearest to it (bin i spans i..i+1 px).
+        let polar: Vec<u8> =
+            (0..RANGE_BINS * AZIMUTHS).map(|k| if (k / AZIMUTHS) % 2 == 0 { 0 } else { 200 }).collect();
+        let cart = CartesianLut::new().resample(&polar);
+        for d in 1..500usize {
+            let want = if ((d as f64 - 0.5).round() as usize) % 2 == 0 { 0 } else { 200 };
+            assert_eq!(cart[(576 - d) * CART_SIZE + 576], want, "straight ahead, {d} px");
+        }
+        assert!(cart.iter().all(|&g| g == 0 || g == 200));
+        // Azimuth columns alternately 0 and 200, the same over every range: a pixel halfway
+        // between two columns' directions takes their mean.
+        let polar: Vec<u8> = (0..RANGE_BINS * AZIMUTHS).map(|k| if k % 2 == 0 { 0 } else { 200 }).collect();
+        let cart = CartesianLut::new().resample(&polar);
+        // 0.45 degrees clockwise from forward at 400 px: x = 400 sin, y = 400 cos.
+        let a = (0.45f64).to_radians();
+        let (col, row) = ((576.0 + 400.0 * a.sin()).round() as usize, (576.0 - 400.0 * a.cos()).round() as usize);
+        let g = cart[row * CART_SIZE + col];
+        assert!((80..=120).contains(&g), "between two azimuths: {g}");
     }
 
     #[test]

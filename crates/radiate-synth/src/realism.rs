@@ -132,7 +132,7 @@ pub struct StatisticDef {
 pub const RANGE_BANDS_M: [(f64, f64); 5] = [(0.0, 5.0), (5.0, 20.0), (20.0, 40.0), (40.0, 70.0), (70.0, 100.0)];
 
 /// Every statistic the report measures, in report order.
-pub const STATISTICS: [StatisticDef; 42] = [
+pub const STATISTICS: [StatisticDef; 44] = [
     StatisticDef { name: "radar.grey_mean", description: "mean grey inside the 100 m disc" },
     StatisticDef { name: "radar.grey_p50", description: "median grey (the background level)" },
     StatisticDef { name: "radar.grey_p90", description: "90th percentile grey" },
@@ -153,6 +153,14 @@ pub const STATISTICS: [StatisticDef; 42] = [
     StatisticDef {
         name: "radar.speckle_corr_azimuth_2",
         description: "polar image: the same two azimuths apart (how far the azimuth correlation reaches)",
+    },
+    StatisticDef {
+        name: "radar.cart_corr_radial",
+        description: "Cartesian image: correlation of neighbouring pixels' grey along the line of sight (local mean removed, non-bright pixels 15-45 m within 20 degrees of the image axes): how the range bins were resampled",
+    },
+    StatisticDef {
+        name: "radar.cart_corr_tangential",
+        description: "Cartesian image: the same two pixels apart across the line of sight (how far the azimuth interpolation spreads a cell)",
     },
     StatisticDef {
         name: "radar.peak_drop_azimuth_3",
@@ -462,6 +470,8 @@ struct Accumulator {
     /// one azimuth, two azimuths apart).
     polar_frames: usize,
     corr: [PairSums; 3],
+    /// Pair sums of the Cartesian correlations: one pixel along the line of sight, two across.
+    cart_corr: [PairSums; 2],
     /// Grey drops from the polar images' brightest local maxima to the cells `PEAK_OFFSETS`
     /// away: azimuth 3, azimuth 8, range 3, range 8 (each the mean of both sides).
     peak_drops: [Vec<f32>; 4],
@@ -515,6 +525,36 @@ const RANGE_TAIL_OFFSETS: [usize; 3] = [16, 32, 64];
 /// Side of the local-mean window removed before correlating (cells): structure larger than
 /// this (range profile, extended clutter) is not speckle.
 const CORR_WINDOW: usize = 15;
+/// Ranges (m) of the Cartesian correlations: past the near-range ring, where an azimuth cell is
+/// 2.4-7 px wide and a range bin one pixel.
+const CART_CORR_M: (f64, f64) = (15.0, 45.0);
+/// Half angle (degrees) of the sectors around the image axes in which the line of sight runs
+/// along a pixel row or column.
+const CART_CORR_SECTOR_DEG: f64 = 20.0;
+
+/// Grey minus its local mean over a `CORR_WINDOW` square (clipped at the borders), from an
+/// integral image of `img` (`w` x `h`, row-major; `integral` is `(w + 1) x (h + 1)`).
+fn integral_image(img: &[u8], w: usize, h: usize) -> Vec<f64> {
+    let mut integral = vec![0f64; (w + 1) * (h + 1)];
+    for r in 0..h {
+        let mut row_sum = 0.0;
+        for c in 0..w {
+            row_sum += img[r * w + c] as f64;
+            integral[(r + 1) * (w + 1) + c + 1] = integral[r * (w + 1) + c + 1] + row_sum;
+        }
+    }
+    integral
+}
+
+/// `img[r][c]` minus the mean of the `CORR_WINDOW` square around it (clipped at the borders).
+fn high_pass(img: &[u8], integral: &[f64], w: usize, h: usize, r: usize, c: usize) -> f64 {
+    let half = CORR_WINDOW / 2;
+    let (r0, r1) = (r.saturating_sub(half), (r + half + 1).min(h));
+    let (c0, c1) = (c.saturating_sub(half), (c + half + 1).min(w));
+    let sum = integral[r1 * (w + 1) + c1] - integral[r0 * (w + 1) + c1] - integral[r1 * (w + 1) + c0]
+        + integral[r0 * (w + 1) + c0];
+    img[r * w + c] as f64 - sum / ((r1 - r0) * (c1 - c0)) as f64
+}
 
 impl Accumulator {
     fn new() -> Self {
@@ -561,6 +601,7 @@ impl Accumulator {
         let (n_bright, n_linear) = linear_components(&bright_mask, w, h, config);
         self.bright += n_bright as f64;
         self.bright_linear += n_linear as f64;
+        self.cartesian_correlations(img, w, h, config);
 
         self.objects += objects.len() as f64;
         for o in objects {
@@ -626,6 +667,44 @@ impl Accumulator {
         }
     }
 
+    /// The Cartesian image's speckle correlations: each non-bright pixel at [`CART_CORR_M`]
+    /// within [`CART_CORR_SECTOR_DEG`] of an image axis through the sensor, minus its local mean,
+    /// against the pixel one further along the line of sight (the axis) and the pixel two away
+    /// across it. How a sensor's software resamples its range bins and azimuths shows here: a
+    /// bilinear resampling correlates neighbouring pixels along the range more than the range
+    /// bins themselves are.
+    fn cartesian_correlations(&mut self, img: &[u8], w: usize, h: usize, config: &RealismConfig) {
+        let integral = integral_image(img, w, h);
+        let (cx, cy) = (w as f64 / 2.0, h as f64 / 2.0);
+        let tan = CART_CORR_SECTOR_DEG.to_radians().tan();
+        let (lo, hi) = (CART_CORR_M.0 / PX_M, CART_CORR_M.1 / PX_M);
+        let quiet = |r: usize, c: usize| img[r * w + c] < config.bright_grey;
+        for row in 0..h.saturating_sub(2) {
+            for col in 0..w.saturating_sub(2) {
+                let (dx, dy) = (col as f64 + 0.5 - cx, row as f64 + 0.5 - cy);
+                let r = dx.hypot(dy);
+                if !(lo..hi).contains(&r) || !quiet(row, col) {
+                    continue;
+                }
+                // Left or right of the sensor the line of sight runs along the row; ahead or
+                // behind, along the column.
+                let (along, across) = if dy.abs() <= dx.abs() * tan {
+                    ((row, col + 1), (row + 2, col))
+                } else if dx.abs() <= dy.abs() * tan {
+                    ((row + 1, col), (row, col + 2))
+                } else {
+                    continue;
+                };
+                let x = high_pass(img, &integral, w, h, row, col);
+                for (k, (r1, c1)) in [along, across].into_iter().enumerate() {
+                    if quiet(r1, c1) {
+                        self.cart_corr[k].add(x, high_pass(img, &integral, w, h, r1, c1));
+                    }
+                }
+            }
+        }
+    }
+
     /// A polar image (`POLAR_AZIMUTHS` wide, `POLAR_RANGE_BINS` high: row = range bin): the
     /// correlation of each non-bright cell's grey, minus its local mean, with its neighbour one
     /// range bin further, one azimuth clockwise and two azimuths clockwise; and the point
@@ -644,23 +723,8 @@ impl Accumulator {
             }
         }
         self.ego_rear_n += (EGO_REAR_BINS.len() * EGO_REAR_COLUMNS.len()) as f64;
-        // Integral image for the local means (window clipped at the borders).
-        let mut integral = vec![0f64; (w + 1) * (h + 1)];
-        for r in 0..h {
-            let mut row_sum = 0.0;
-            for c in 0..w {
-                row_sum += img[r * w + c] as f64;
-                integral[(r + 1) * (w + 1) + c + 1] = integral[r * (w + 1) + c + 1] + row_sum;
-            }
-        }
-        let half = CORR_WINDOW / 2;
-        let hp = |r: usize, c: usize| {
-            let (r0, r1) = (r.saturating_sub(half), (r + half + 1).min(h));
-            let (c0, c1) = (c.saturating_sub(half), (c + half + 1).min(w));
-            let sum = integral[r1 * (w + 1) + c1] - integral[r0 * (w + 1) + c1] - integral[r1 * (w + 1) + c0]
-                + integral[r0 * (w + 1) + c0];
-            img[r * w + c] as f64 - sum / ((r1 - r0) * (c1 - c0)) as f64
-        };
+        let integral = integral_image(img, w, h);
+        let hp = |r: usize, c: usize| high_pass(img, &integral, w, h, r, c);
         let quiet = |r: usize, c: usize| img[r * w + c] < config.bright_grey;
         for r in CORR_BINS.start..CORR_BINS.end.min(h - 1) {
             for c in 0..w {
@@ -790,6 +854,12 @@ impl Accumulator {
             put("radar.speckle_corr_range", self.corr[0].correlation());
             put("radar.speckle_corr_azimuth", self.corr[1].correlation());
             put("radar.speckle_corr_azimuth_2", self.corr[2].correlation());
+        }
+        if self.cart_corr[0].n > 1.0 {
+            put("radar.cart_corr_radial", self.cart_corr[0].correlation());
+        }
+        if self.cart_corr[1].n > 1.0 {
+            put("radar.cart_corr_tangential", self.cart_corr[1].correlation());
         }
         let peak_names = [
             "radar.peak_drop_azimuth_3",
@@ -1109,6 +1179,40 @@ mod tests {
         assert_eq!(acc.corr[0].n, 0.0);
         acc.polar(&[10u8; 16], &RealismConfig::default());
         assert_eq!(acc.polar_frames, 1);
+    }
+
+    #[test]
+    fn cartesian_correlations_of_a_built_image() {
+        // g(row, col) = (u(row, col) + u(row, col + 1)) / 2 over independent u: neighbouring
+        // pixels of a row share half their terms (correlation 1/2), those of a column nothing.
+        // Left and right of the sensor a row is the line of sight; ahead and behind it runs
+        // across it. Equal numbers of pairs from both kinds of sector pool to 1/4 along the
+        // line of sight, and two pixels apart nothing is shared either way.
+        let (w, h) = (600, 600);
+        let mut state = 11u64;
+        let u: Vec<f64> = (0..(w + 1) * h)
+            .map(|_| {
+                state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+                20.0 + ((state >> 33) % 41) as f64
+            })
+            .collect();
+        let img: Vec<u8> = (0..h)
+            .flat_map(|r| (0..w).map(move |c| (r, c)))
+            .map(|(r, c)| ((u[r * (w + 1) + c] + u[r * (w + 1) + c + 1]) / 2.0) as u8)
+            .collect();
+        let mut acc = Accumulator::new();
+        acc.cartesian_correlations(&img, w, h, &RealismConfig::default());
+        let (along, across) = (acc.cart_corr[0].correlation(), acc.cart_corr[1].correlation());
+        assert!((along - 0.25).abs() < 0.04, "along the line of sight {along}");
+        assert!(across.abs() < 0.04, "across it {across}");
+        // Only the 15-45 m annulus's axis sectors are paired, and bright pixels are left out.
+        let pairs = acc.cart_corr[0].n;
+        let annulus = std::f64::consts::PI * ((45.0f64 / PX_M).powi(2) - (15.0f64 / PX_M).powi(2));
+        let share = pairs / annulus;
+        assert!((share - 160.0 / 360.0).abs() < 0.02, "share of the annulus paired {share}");
+        let mut acc = Accumulator::new();
+        acc.cartesian_correlations(&vec![200u8; w * h], w, h, &RealismConfig::default());
+        assert_eq!(acc.cart_corr[0].n, 0.0);
     }
 
     #[test]

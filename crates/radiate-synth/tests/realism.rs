@@ -38,6 +38,11 @@ fn measures_the_real_fixture() {
     // frames' coefficients rather than pooled) gives 0.736 and 0.329.
     let (cr, ca) = (m.values["radar.speckle_corr_range"], m.values["radar.speckle_corr_azimuth"]);
     assert!((0.71..0.76).contains(&cr) && (0.30..0.36).contains(&ca), "correlations {cr} {ca}");
+    // The Cartesian images: along the line of sight less correlated than the polar range bins
+    // (nearest range bin, not a mean of two), across it spread by the azimuth interpolation.
+    // tests/oracle/cart_corr.py (numpy, the same definition) gives 0.6615 and 0.5695.
+    let (along, across) = (m.values["radar.cart_corr_radial"], m.values["radar.cart_corr_tangential"]);
+    assert!((along - 0.6615).abs() < 5e-4 && (across - 0.5695).abs() < 5e-4, "Cartesian {along} {across}");
     for def in STATISTICS {
         assert!(m.values.contains_key(def.name), "{} not measured on the real fixture", def.name);
     }
