@@ -724,11 +724,11 @@ fn to_grey(power: &[f64], weather: &WeatherEffects, domain: &scene::Domain, rng:
 /// Polar -> Cartesian resampling table: for each Cartesian pixel, the polar cell of the range
 /// bin nearest to it and of its azimuth's first neighbour, and the fixed-point (x256) fraction
 /// in azimuth. Linear in azimuth, nearest in range: that is how the real sample's Cartesian
-/// images relate to its polar ones. Resampling each real polar frame both ways and measuring the
-/// Cartesian pixels' correlation along the line of sight (`radar.cart_corr_radial` of `radfuse
-/// synth-report`: 0.66 on the shipped Cartesian images), bilinear gives 0.74 (it averages
-/// neighbouring range bins), nearest in range 0.68; across the line of sight both match (0.59-0.63
-/// against 0.61). docs/SYNTHETIC.md, session 34.
+/// images relate to its polar ones. The correlation of neighbouring Cartesian pixels along the
+/// line of sight (`radar.cart_corr_radial` of `radfuse synth-report`) is 0.655 on its 18 shipped
+/// Cartesian images; its polar images resampled bilinearly give 0.740 (a mean of two range bins
+/// correlates its neighbours more), nearest in range 0.669. Two pixels across the line of sight
+/// (`radar.cart_corr_tangential`): 0.559 shipped, 0.583 and 0.546. docs/SYNTHETIC.md, session 34.
 pub struct CartesianLut {
     entries: Vec<LutEntry>,
 }
