@@ -249,7 +249,8 @@ pub fn run(args: &[String]) -> Result<()> {
         modes.insert(
             fusion.clone(),
             serde_json::json!({
-                "ap50": m["ap50"], "stats": m["stats"], "per_weather": m["per_weather"], "training_seconds": secs,
+                "ap50": m["ap50"], "stats": m["stats"], "per_weather": m["per_weather"], "per_range": m["per_range"],
+                "training_seconds": secs,
             }),
         );
     }
@@ -332,6 +333,7 @@ fn real_sample_eval(
     Ok(serde_json::json!({
         "ap50": metrics["ap50"],
         "stats": metrics["stats"],
+        "per_range": metrics["per_range"],
         "frames": metrics["frames"],
         "gt_boxes": gt["annotations"].as_array().map_or(0, Vec::len),
         "detections_ge_0_5_per_frame": confident as f64 / frames,

@@ -33,6 +33,40 @@ pub struct AreaRange {
     pub max: f64,
 }
 
+/// What [`Params::area_ranges`] are compared with, for ground truth and detections alike.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub enum SizeMeasure {
+    /// The box's area, as pycocotools: the annotation's `area`, a detection's `w * h`.
+    #[default]
+    Area,
+    /// The distance (pixels) of the box's centre from the point `(x, y)`: with range bands as
+    /// the "area" ranges, AP and AR by range from a sensor at that point. The same as running
+    /// pycocotools with every annotation's and every detection's `area` set to that distance:
+    /// ground truth outside a band is ignored, and so are the unmatched detections outside it.
+    DistanceFrom {
+        /// Column of the point.
+        x: f64,
+        /// Row of the point.
+        y: f64,
+    },
+}
+
+impl SizeMeasure {
+    /// The size of a box (`bbox` in `layout`, `area` its area) under this measure.
+    fn of(self, layout: IouType, bbox: &[f64; 5], area: f64) -> f64 {
+        match self {
+            SizeMeasure::Area => area,
+            SizeMeasure::DistanceFrom { x, y } => {
+                let (cx, cy) = match layout {
+                    IouType::Bbox => (bbox[0] + bbox[2] / 2.0, bbox[1] + bbox[3] / 2.0),
+                    IouType::Rotated => (bbox[0], bbox[1]),
+                };
+                (cx - x).hypot(cy - y)
+            }
+        }
+    }
+}
+
 /// Evaluation parameters; [`Params::new`] gives pycocotools' defaults for boxes.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Params {
@@ -52,6 +86,9 @@ pub struct Params {
     /// Drop images without any ground truth box before evaluating (the RADIATE baseline drops
     /// frames without a vehicle). Off in pycocotools.
     pub drop_images_without_gt: bool,
+    /// What the area ranges measure (pycocotools: the area).
+    #[serde(default)]
+    pub size: SizeMeasure,
 }
 
 impl Params {
@@ -70,6 +107,7 @@ impl Params {
             ],
             img_ids: None,
             drop_images_without_gt: false,
+            size: SizeMeasure::Area,
         }
     }
 
@@ -533,7 +571,21 @@ impl<'a> Evaluator<'a> {
             .collect();
         let thr_min = thr_eff.iter().copied().fold(f64::INFINITY, f64::min);
         let crowd: Vec<bool> = gts.iter().map(|&g| self.gt.annotations[g as usize].iscrowd).collect();
-        let dt_area: Vec<f64> = dts.iter().map(|&d| self.dt.detections[d as usize].area()).collect();
+        let layout = p.iou_type;
+        let dt_area: Vec<f64> = dts
+            .iter()
+            .map(|&d| {
+                let det = &self.dt.detections[d as usize];
+                p.size.of(layout, &det.bbox, det.area())
+            })
+            .collect();
+        let gt_size: Vec<f64> = gts
+            .iter()
+            .map(|&g| {
+                let a = &self.gt.annotations[g as usize];
+                p.size.of(layout, &a.bbox, a.area)
+            })
+            .collect();
         let n_t = p.iou_thrs.len();
         let mut areas = Vec::with_capacity(p.area_ranges.len());
         let mut order: Vec<usize> = Vec::with_capacity(n_g);
@@ -543,10 +595,8 @@ impl<'a> Evaluator<'a> {
         for rng in &p.area_ranges {
             let ignore: Vec<bool> = gts
                 .iter()
-                .map(|&g| {
-                    let a = &self.gt.annotations[g as usize];
-                    a.iscrowd || a.area < rng.min || a.area > rng.max
-                })
+                .zip(&gt_size)
+                .map(|(&g, &size)| self.gt.annotations[g as usize].iscrowd || size < rng.min || size > rng.max)
                 .collect();
             // GT order: stable sort by ignore flag (regular first).
             order.clear();
@@ -886,10 +936,33 @@ fn group(n_buckets: usize, keys: impl Iterator<Item = Option<usize>> + Clone) ->
 
 /// pycocotools' `_summarizeDets`: the 12 stats from the precision and recall arrays.
 fn summarize_stats(res: &EvalResult) -> [f64; 12] {
-    let p = &res.params;
-    let md = summary_max_dets(p);
-    let (n_t, n_r, n_k, _, _) = res.dims();
-    let summarize = |ap: bool, iou_thr: Option<f64>, area: &str, max_det: usize| -> f64 {
+    let md = summary_max_dets(&res.params);
+    let summarize =
+        |ap: bool, iou_thr: Option<f64>, area: &str, max_det: usize| res.summarize(ap, iou_thr, area, max_det);
+    [
+        summarize(true, None, "all", 100),
+        summarize(true, Some(0.5), "all", md[2]),
+        summarize(true, Some(0.75), "all", md[2]),
+        summarize(true, None, "small", md[2]),
+        summarize(true, None, "medium", md[2]),
+        summarize(true, None, "large", md[2]),
+        summarize(false, None, "all", md[0]),
+        summarize(false, None, "all", md[1]),
+        summarize(false, None, "all", md[2]),
+        summarize(false, None, "small", md[2]),
+        summarize(false, None, "medium", md[2]),
+        summarize(false, None, "large", md[2]),
+    ]
+}
+
+impl EvalResult {
+    /// pycocotools' `_summarize(ap, iouThr, areaRng, maxDets)`: the mean precision (`ap`) or
+    /// recall over the valid cells of one area range (by label), one maxDet and one IoU threshold
+    /// (`None`: all of them); -1 when no cell is valid (no ground truth there).
+    pub fn summarize(&self, ap: bool, iou_thr: Option<f64>, area: &str, max_det: usize) -> f64 {
+        let res = self;
+        let p = &res.params;
+        let (n_t, n_r, n_k, _, _) = res.dims();
         let a_idx: Vec<usize> =
             p.area_ranges.iter().enumerate().filter(|(_, r)| r.label == area).map(|(i, _)| i).collect();
         let m_idx: Vec<usize> = p.max_dets.iter().enumerate().filter(|(_, m)| **m == max_det).map(|(i, _)| i).collect();
@@ -921,21 +994,7 @@ fn summarize_stats(res: &EvalResult) -> [f64; 12] {
             }
         }
         mean_valid(values.into_iter())
-    };
-    [
-        summarize(true, None, "all", 100),
-        summarize(true, Some(0.5), "all", md[2]),
-        summarize(true, Some(0.75), "all", md[2]),
-        summarize(true, None, "small", md[2]),
-        summarize(true, None, "medium", md[2]),
-        summarize(true, None, "large", md[2]),
-        summarize(false, None, "all", md[0]),
-        summarize(false, None, "all", md[1]),
-        summarize(false, None, "all", md[2]),
-        summarize(false, None, "small", md[2]),
-        summarize(false, None, "medium", md[2]),
-        summarize(false, None, "large", md[2]),
-    ]
+    }
 }
 
 #[cfg(test)]
@@ -1005,6 +1064,44 @@ mod tests {
             "{text}"
         );
         assert_eq!(r.per_category[0].ap, 1.0);
+    }
+
+    #[test]
+    fn range_bands_are_area_ranges_over_the_distance_from_the_sensor() {
+        // Sensor at (100, 100). A car 10 px away, found (score 0.9); one 50 px away, missed, and
+        // a false positive 50 px away (0.8) and a small one far from both (0.7, 90 px).
+        let gt = gt_one_image(&[[105., 95., 10., 10.], [145., 95., 10., 10.]]);
+        let dets = vec![
+            Detection { image_id: 1, category_id: 1, bbox: [105., 95., 10., 10., 0.], score: 0.9 },
+            Detection { image_id: 1, category_id: 1, bbox: [95., 145., 10., 10., 0.], score: 0.8 },
+            Detection { image_id: 1, category_id: 1, bbox: [185., 95., 10., 10., 0.], score: 0.7 },
+        ];
+        let dt = CocoDt::new("dt", IouType::Bbox, dets).unwrap();
+        let mut params = Params::new(IouType::Bbox);
+        params.size = SizeMeasure::DistanceFrom { x: 100.0, y: 100.0 };
+        params.area_ranges = vec![
+            AreaRange { label: "all".into(), min: 0.0, max: 1e10 },
+            AreaRange { label: "near".into(), min: 0.0, max: 20.0 },
+            AreaRange { label: "mid".into(), min: 20.0, max: 60.0 },
+            AreaRange { label: "far".into(), min: 60.0, max: 1e10 },
+        ];
+        let r = Evaluator::new(&gt, &dt, params).unwrap().evaluate();
+        // All: the 0.9 TP, then two FPs; recall 1/2 at precision 1 (recall thresholds 0..0.5,
+        // 51 of 101, pycocotools' interpolation), so AP50 = 51 / 101.
+        assert!((r.summarize(true, Some(0.5), "all", 100) - 51.0 / 101.0).abs() < 1e-12);
+        // Near: only the found car counts; the FPs lie outside the band and match nothing, so
+        // they are ignored: AP50 = 1 (to pycocotools' eps in tp / (tp + fp + eps)), AR = 1.
+        assert!((r.summarize(true, Some(0.5), "near", 100) - 1.0).abs() < 1e-12);
+        assert_eq!(r.summarize(false, None, "near", 100), 1.0);
+        // Mid: the missed car and the FP 50 px away: AP 0, AR 0.
+        assert_eq!(r.summarize(true, Some(0.5), "mid", 100), 0.0);
+        assert_eq!(r.summarize(false, None, "mid", 100), 0.0);
+        // Far: no ground truth, so -1, whatever the detections there.
+        assert_eq!(r.summarize(true, Some(0.5), "far", 100), -1.0);
+        // The default measure is the area: the same boxes are all "small" (100 px^2).
+        let r = Evaluator::new(&gt, &dt, Params::new(IouType::Bbox)).unwrap().evaluate();
+        assert!((r.stats[1] - 51.0 / 101.0).abs() < 1e-12);
+        assert_eq!(r.summarize(true, Some(0.5), "small", 100), r.stats[1]);
     }
 
     #[test]

@@ -32,6 +32,8 @@ pub mod eval;
 pub mod voc;
 
 pub use dataset::{Category, CocoDt, CocoError, CocoGt, Detection, GtAnnotation, ImageInfo, IouType};
-pub use eval::{AreaRange, CategoryResult, EvalError, EvalResult, Evaluator, ImageEvals, Params, STAT_NAMES};
+pub use eval::{
+    AreaRange, CategoryResult, EvalError, EvalResult, Evaluator, ImageEvals, Params, STAT_NAMES, SizeMeasure,
+};
 pub use obb::{Obb, iou_aabb, iou_rotated, iou_rotated_matrix};
 pub use voc::{VocClassAp, VocMethod};

@@ -150,12 +150,36 @@ pub fn coco_dt(inference: &Inference) -> Result<CocoDt> {
     Ok(CocoDt::new("detections", IouType::Rotated, detection_records(inference))?)
 }
 
-/// COCO stats overall, per weather and per class.
+/// Range bands (m from the sensor) of [`Evaluation::per_range`]: within 20 m, where the beam
+/// passes over low objects and the ego's own returns lie; 20-40 m and 40-70 m, where the
+/// Lidar still sees (the HDL-32E's points thin out past ~40 m); 70-100 m, the radar's last
+/// 30 m, radar only in RADIATE (docs/TRAINING.md, "Evaluation by range").
+pub const RANGE_BANDS_M: [(f64, f64); 4] = [(0.0, 20.0), (20.0, 40.0), (40.0, 70.0), (70.0, 100.0)];
+
+/// One range band's numbers: pycocotools' summaries with the area ranges read as distances
+/// from the sensor ([`coco_eval::SizeMeasure::DistanceFrom`]).
+#[derive(Clone, Debug, PartialEq)]
+pub struct RangeBand {
+    /// `"0-20 m"`, ...
+    pub label: String,
+    /// Ground truth boxes whose centre lies in the band (all categories).
+    pub n_gt: usize,
+    /// AP over IoU 0.5:0.95, maxDets 100; -1 without ground truth in the band.
+    pub ap: f64,
+    /// AP at IoU 0.5.
+    pub ap50: f64,
+    /// AR over IoU 0.5:0.95, maxDets 100.
+    pub ar100: f64,
+}
+
+/// COCO stats overall, per weather, per range band and per class.
 pub struct Evaluation {
     /// All frames.
     pub overall: EvalResult,
     /// By meta.json `type`.
     pub per_weather: Vec<(String, EvalResult)>,
+    /// By the distance of the box centres from the sensor ([`RANGE_BANDS_M`]).
+    pub per_range: Vec<RangeBand>,
 }
 
 /// Evaluates `inference` against the prepared ground truth (rotated IoU, pycocotools rules).
@@ -168,7 +192,47 @@ pub fn evaluate(dataset: &PreparedDataset, inference: &Inference, drop_empty: bo
     let evals = evaluator.evaluate_images();
     let overall = evaluator.accumulate(&evals, None);
     let per_weather = evaluator.breakdown(&evals, "weather");
-    Ok(Evaluation { overall, per_weather })
+    let per_range = per_range(dataset.grid(), &gt, &dt, drop_empty)?;
+    Ok(Evaluation { overall, per_weather, per_range })
+}
+
+/// AP and AR per [`RANGE_BANDS_M`] band: a second evaluation whose area ranges are the bands in
+/// pixels, measured from the grid's sensor to each box centre (ground truth and detections
+/// alike: a box outside the band is ignored unless it is a detection matched inside it,
+/// pycocotools' rule for areas).
+fn per_range(grid: &Grid, gt: &CocoGt, dt: &CocoDt, drop_empty: bool) -> Result<Vec<RangeBand>> {
+    let px = |m: f64| m / grid.metres_per_pixel;
+    let mut params = Params::new(IouType::Rotated);
+    params.drop_images_without_gt = drop_empty;
+    params.size = coco_eval::SizeMeasure::DistanceFrom { x: grid.sensor_col, y: grid.sensor_row };
+    let label = |(lo, hi): (f64, f64)| format!("{lo:.0}-{hi:.0} m");
+    params.area_ranges = std::iter::once(coco_eval::AreaRange { label: "all".into(), min: 0.0, max: 1e10 })
+        .chain(RANGE_BANDS_M.iter().map(|&b| coco_eval::AreaRange { label: label(b), min: px(b.0), max: px(b.1) }))
+        .collect();
+    let evaluator = Evaluator::new(gt, dt, params)?;
+    let result = evaluator.evaluate();
+    let evaluated: std::collections::HashSet<i64> = result.img_ids.iter().copied().collect();
+    let (sx, sy) = (grid.sensor_col, grid.sensor_row);
+    Ok(RANGE_BANDS_M
+        .iter()
+        .map(|&b| {
+            let l = label(b);
+            let n_gt = gt
+                .annotations
+                .iter()
+                .filter(|a| evaluated.contains(&a.image_id) && !a.iscrowd)
+                .map(|a| (a.bbox[0] - sx).hypot(a.bbox[1] - sy))
+                .filter(|&d| d >= px(b.0) && d <= px(b.1))
+                .count();
+            RangeBand {
+                n_gt,
+                ap: result.summarize(true, None, &l, 100),
+                ap50: result.summarize(true, Some(0.5), &l, 100),
+                ar100: result.summarize(false, None, &l, 100),
+                label: l,
+            }
+        })
+        .collect())
 }
 
 impl Evaluation {
@@ -195,10 +259,16 @@ impl Evaluation {
                 )
             })
             .collect();
+        let per_range: BTreeMap<&str, Value> = self
+            .per_range
+            .iter()
+            .map(|b| (b.label.as_str(), json!({ "n_gt": b.n_gt, "ap": b.ap, "ap50": b.ap50, "ar100": b.ar100 })))
+            .collect();
         json!({
             "stats": self.overall.stats,
             "ap50": self.ap50(),
             "per_weather": per_weather,
+            "per_range": per_range,
             "per_class": per_class,
         })
     }
@@ -214,6 +284,13 @@ impl Evaluation {
             "{:<24} {:>8.4} {:>8.4} {:>8.4}\n\n",
             "all", self.overall.stats[0], self.overall.stats[1], self.overall.stats[2]
         );
+        if !self.per_range.is_empty() {
+            s += &format!("{:<24} {:>8} {:>8} {:>8} {:>8}\n", "range", "GT", "AP", "AP50", "AR100");
+            for b in &self.per_range {
+                s += &format!("{:<24} {:>8} {:>8.4} {:>8.4} {:>8.4}\n", b.label, b.n_gt, b.ap, b.ap50, b.ar100);
+            }
+            s += "\n";
+        }
         s += &self.overall.summarize_text();
         s
     }
@@ -277,6 +354,59 @@ mod tests {
         let m = grid.metres_per_pixel;
         let (cx, cy) = (grid.sensor_col + x / m, grid.sensor_row - y / m);
         Detection { obb: Obb::new(cx as f32, cy as f32, (1.8 / m) as f32, (4.5 / m) as f32, 0.0), class: 0, score }
+    }
+
+    #[test]
+    fn range_bands_follow_the_grid_in_metres() {
+        // A car found 10 m ahead, one missed 50 m to the right, a false positive 55 m behind:
+        // on the full grid and on a down-sampled, cropped one the bands read the same metres.
+        let full = Grid::new((1152, 1152), (576.0, 576.0), 0.173611, 1, None).unwrap();
+        let half = Grid::new((1152, 1152), (576.0, 576.0), 0.173611, 2, Some((100, 50, 300, 400))).unwrap();
+        for grid in [&full, &half] {
+            let boxes = [car(grid, 0.0, 10.0, 1.0), car(grid, 50.0, 0.0, 1.0)];
+            let anns = boxes
+                .iter()
+                .enumerate()
+                .map(|(k, d)| {
+                    let o = d.obb;
+                    GtAnnotation {
+                        id: k as u64 + 1,
+                        image_id: 1,
+                        category_id: 1,
+                        bbox: [o.cx as f64, o.cy as f64, o.w as f64, o.h as f64, 0.0],
+                        area: (o.w * o.h) as f64,
+                        iscrowd: false,
+                    }
+                })
+                .collect();
+            let images = vec![ImageInfo { id: 1, attrs: Default::default() }];
+            let gt = CocoGt::new("gt", IouType::Rotated, images, vec![Category { id: 1, name: "car".into() }], anns)
+                .unwrap();
+            let dets = [car(grid, 0.0, 10.0, 0.9), car(grid, 0.0, -55.0, 0.8)];
+            let records = dets
+                .iter()
+                .map(|d| {
+                    let o = d.obb;
+                    coco_eval::Detection {
+                        image_id: 1,
+                        category_id: 1,
+                        bbox: [o.cx as f64, o.cy as f64, o.w as f64, o.h as f64, 0.0],
+                        score: d.score as f64,
+                    }
+                })
+                .collect();
+            let dt = CocoDt::new("dt", IouType::Rotated, records).unwrap();
+            let bands = per_range(grid, &gt, &dt, false).unwrap();
+            let labels: Vec<&str> = bands.iter().map(|b| b.label.as_str()).collect();
+            assert_eq!(labels, ["0-20 m", "20-40 m", "40-70 m", "70-100 m"]);
+            let n: Vec<usize> = bands.iter().map(|b| b.n_gt).collect();
+            assert_eq!(n, [1, 0, 1, 0], "grid {grid:?}");
+            // Within 20 m: found, and the false positive 55 m away is no concern of that band
+            // (AP to pycocotools' eps in tp / (tp + fp + eps)).
+            assert!((bands[0].ap50 - 1.0).abs() < 1e-9 && (bands[0].ar100 - 1.0).abs() < 1e-9, "{:?}", bands[0]);
+            assert_eq!((bands[1].ap50, bands[3].ap50), (-1.0, -1.0));
+            assert_eq!((bands[2].ap50, bands[2].ar100), (0.0, 0.0));
+        }
     }
 
     #[test]
