@@ -370,6 +370,83 @@ pub fn measure_kinds(
     Ok(acc.finish(measured))
 }
 
+/// The kinds (meta.json `type`, e.g. `fog`) of the sequences under `roots`, sorted, each once.
+pub fn kinds(roots: &[PathBuf]) -> Result<Vec<String>, RealismError> {
+    let mut kinds = std::collections::BTreeSet::new();
+    for root in roots {
+        let found = radiate_io::discover(root)
+            .map_err(|source| RealismError::Read { path: root.clone(), source: Box::new(source) })?;
+        for dir in found.sequences {
+            let seq = Sequence::open(&dir)
+                .map_err(|source| RealismError::Read { path: dir.clone(), source: Box::new(source) })?;
+            kinds.insert(seq.meta().kind.clone());
+        }
+    }
+    Ok(kinds.into_iter().collect())
+}
+
+/// One report per kind of synthetic sequence (`radfuse synth-report --by-kind`): `real`
+/// against the sequences of that kind alone. How far each scene and weather departs from the
+/// real sample, which the pooled report averages away (on the demo's data the share of bright
+/// pixels at 70-100 m ranges from 0.85x to 3.2x the real sample's by sequence, docs/SYNTHETIC.md).
+pub fn compare_by_kind(
+    real: &Measurement,
+    synth_roots: &[PathBuf],
+    config: &RealismConfig,
+) -> Result<Vec<(String, RealismReport)>, RealismError> {
+    kinds(synth_roots)?
+        .into_iter()
+        .map(|kind| {
+            let synth = measure_kinds(synth_roots, config, Some(std::slice::from_ref(&kind)))?;
+            Ok((kind, compare(real.clone(), synth, config)))
+        })
+        .collect()
+}
+
+/// The per-kind reports as one text table: statistic, real, then the ratio for each kind
+/// (`*` outside the tolerance), and per kind the count within it.
+pub fn format_by_kind(reports: &[(String, RealismReport)]) -> String {
+    let Some((_, first)) = reports.first() else {
+        return String::new();
+    };
+    let real = |v: Option<f64>| match v {
+        Some(x) if x.abs() >= 1000.0 => format!("{x:.0}"),
+        Some(x) if x.abs() >= 10.0 => format!("{x:.1}"),
+        Some(x) => format!("{x:.3}"),
+        None => "-".to_string(),
+    };
+    let mut out = format!("{:<30} {:>10}", "ratio by kind", "real");
+    for (kind, _) in reports {
+        out.push_str(&format!(" {kind:>9}"));
+    }
+    out.push('\n');
+    for (i, row) in first.rows.iter().enumerate() {
+        out.push_str(&format!("{:<30} {:>10}", row.name, real(row.real)));
+        for (_, r) in reports {
+            let q = &r.rows[i];
+            let cell = match (q.ratio, q.within) {
+                (Some(x), Some(true)) => format!("{x:.2} "),
+                (Some(x), _) => format!("{x:.2}*"),
+                (None, _) => "- ".to_string(),
+            };
+            out.push_str(&format!(" {cell:>9}"));
+        }
+        out.push('\n');
+    }
+    out.push_str(&format!("{:<30} {:>10}", "within x1.5", ""));
+    for (_, r) in reports {
+        let n = r.rows.iter().filter(|q| q.within == Some(true)).count();
+        out.push_str(&format!(" {:>9}", format!("{n}/{} ", r.rows.len())));
+    }
+    out.push('\n');
+    out.push_str(&format!("{:<30} {:>10}", "sequences, radar frames", ""));
+    for (_, r) in reports {
+        out.push_str(&format!(" {:>9}", format!("{}, {} ", r.synth.sequences.len(), r.synth.radar_frames)));
+    }
+    out.push('\n');
+    out
+}
+
 /// Compares a synthetic measurement with a real one, statistic by statistic.
 pub fn compare(real: Measurement, synth: Measurement, config: &RealismConfig) -> RealismReport {
     let rows = STATISTICS
@@ -1065,7 +1142,7 @@ pub fn format_table(report: &RealismReport) -> String {
         Some(x) => format!("{x:.3}"),
         None => "-".to_string(),
     };
-    let mut out = format!("{:<26} {:>10} {:>10} {:>7}\n", "statistic", "real", "synth", "ratio");
+    let mut out = format!("{:<30} {:>10} {:>10} {:>7}\n", "statistic", "real", "synth", "ratio");
     for row in &report.rows {
         let mark = match row.within {
             Some(true) => "",
@@ -1073,7 +1150,7 @@ pub fn format_table(report: &RealismReport) -> String {
             None => "  n/a",
         };
         out.push_str(&format!(
-            "{:<26} {:>10} {:>10} {:>7}{mark}\n",
+            "{:<30} {:>10} {:>10} {:>7}{mark}\n",
             row.name,
             cell(row.real),
             cell(row.synth),

@@ -76,6 +76,24 @@ fn compares_a_generated_set_with_the_fixture() {
     }
     let table = realism::format_table(&report);
     assert!(table.contains("radar.linear_fraction") && table.contains("lidar.points_per_scan"), "{table}");
+    // By kind: the two sequences are of two kinds (sunny city_1_0, rainy rain_1_0), each
+    // measured alone against the same real measurement; together they hold the pooled frames.
+    let names: Vec<&str> = summary.sequences.iter().map(|s| s.name.as_str()).collect();
+    assert_eq!(names, ["city_1_0", "rain_1_0"]);
+    let kinds = ["rain".to_string(), "sunny".to_string()];
+    let by_kind = realism::compare_by_kind(&report.real, &[dir.path().to_path_buf()], &config).unwrap();
+    let got: Vec<&str> = by_kind.iter().map(|(k, _)| k.as_str()).collect();
+    assert_eq!(got, kinds.iter().map(String::as_str).collect::<Vec<_>>());
+    assert_eq!(by_kind.len(), 2);
+    for (kind, r) in &by_kind {
+        assert_eq!(r.synth.kinds, vec![kind.clone()]);
+        assert_eq!((r.synth.sequences.len(), r.synth.radar_frames), (1, 2), "{kind}");
+        assert_eq!(r.real, report.real);
+    }
+    assert_eq!(by_kind.iter().map(|(_, r)| r.synth.radar_frames).sum::<usize>(), report.synth.radar_frames);
+    let text = realism::format_by_kind(&by_kind);
+    assert!(text.starts_with("ratio by kind") && text.contains(&kinds[0]) && text.contains("within x1.5"), "{text}");
+    assert_eq!(text.lines().count(), STATISTICS.len() + 3, "{text}");
 }
 
 #[test]

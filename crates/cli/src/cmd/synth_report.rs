@@ -30,6 +30,11 @@ pub struct Args {
     /// `type`: a foggy real sample with the synthetic fog sequences).
     #[arg(long)]
     pub same_weather: bool,
+    /// After the pooled table, one column of ratios per kind of synthetic sequence (meta.json
+    /// `type`), each kind against the real sequences alone; with --out the JSON gains
+    /// `by_kind: {kind: report}`.
+    #[arg(long)]
+    pub by_kind: bool,
     /// Overwrite --out if it exists.
     #[arg(long)]
     pub force: bool,
@@ -56,10 +61,30 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     if let Some(k) = &kinds {
         println!("same weather: synthetic sequences of kind {} only", k.join(", "));
     }
+    let by_kind = if args.by_kind {
+        Some(
+            realism::compare_by_kind(&real, &args.synth, &config)
+                .context("measuring the synthetic sequences by kind")?,
+        )
+    } else {
+        None
+    };
     let report = realism::compare(real, synth, &config);
     print!("{}", realism::format_table(&report));
+    if let Some(reports) = &by_kind {
+        println!();
+        print!("{}", realism::format_by_kind(reports));
+    }
     if let Some(out) = &args.out {
-        super::write_output(out, serde_json::to_string_pretty(&report)?.as_bytes())?;
+        let mut json = serde_json::to_value(&report)?;
+        if let Some(reports) = &by_kind {
+            let map: serde_json::Map<String, serde_json::Value> = reports
+                .iter()
+                .map(|(k, r)| Ok((k.clone(), serde_json::to_value(r)?)))
+                .collect::<Result<_, serde_json::Error>>()?;
+            json["by_kind"] = serde_json::Value::Object(map);
+        }
+        super::write_output(out, serde_json::to_string_pretty(&json)?.as_bytes())?;
         println!("wrote {}", out.display());
     }
     Ok(())
