@@ -152,8 +152,8 @@ pub fn coco_dt(inference: &Inference) -> Result<CocoDt> {
 
 /// Range bands (m from the sensor) of [`Evaluation::per_range`]: within 20 m, where the beam
 /// passes over low objects and the ego's own returns lie; 20-40 m and 40-70 m, where the
-/// Lidar still sees (the HDL-32E's points thin out past ~40 m); 70-100 m, the radar's last
-/// 30 m, radar only in RADIATE (docs/TRAINING.md, "Evaluation by range").
+/// HDL-32E's 32 rings grow sparse (1.33 degrees apart, 0.9 m at 40 m); 70-100 m, the radar's
+/// last 30 m, where the Lidar has next to nothing (docs/TRAINING.md, "Evaluation by range").
 pub const RANGE_BANDS_M: [(f64, f64); 4] = [(0.0, 20.0), (20.0, 40.0), (40.0, 70.0), (70.0, 100.0)];
 
 /// One range band's numbers: pycocotools' summaries with the area ranges read as distances
