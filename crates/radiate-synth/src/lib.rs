@@ -125,7 +125,8 @@ pub struct Randomise {
     /// frame-to-frame spread of the real sample's mean grey (23.3-27.1, docs/SYNTHETIC.md).
     #[serde(default = "default_gain_db")]
     pub gain_db: [f64; 2],
-    /// Noise floor factor (+-1 dB): receiver noise differs between units and temperatures.
+    /// Noise floor factor (+-1 dB) on the receiver noise power (`radar::NOISE_POWER`): receiver
+    /// noise differs between units and temperatures.
     #[serde(default = "default_noise_floor")]
     pub noise_floor: [f64; 2],
     /// Factor on the density of static clutter (background objects, fences, street furniture,
