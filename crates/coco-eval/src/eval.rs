@@ -53,7 +53,7 @@ pub enum SizeMeasure {
 
 impl SizeMeasure {
     /// The size of a box (`bbox` in `layout`, `area` its area) under this measure.
-    fn of(self, layout: IouType, bbox: &[f64; 5], area: f64) -> f64 {
+    pub fn of(self, layout: IouType, bbox: &[f64; 5], area: f64) -> f64 {
         match self {
             SizeMeasure::Area => area,
             SizeMeasure::DistanceFrom { x, y } => {

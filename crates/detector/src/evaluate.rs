@@ -204,7 +204,8 @@ fn per_range(grid: &Grid, gt: &CocoGt, dt: &CocoDt, drop_empty: bool) -> Result<
     let px = |m: f64| m / grid.metres_per_pixel;
     let mut params = Params::new(IouType::Rotated);
     params.drop_images_without_gt = drop_empty;
-    params.size = coco_eval::SizeMeasure::DistanceFrom { x: grid.sensor_col, y: grid.sensor_row };
+    let size = coco_eval::SizeMeasure::DistanceFrom { x: grid.sensor_col, y: grid.sensor_row };
+    params.size = size;
     let label = |(lo, hi): (f64, f64)| format!("{lo:.0}-{hi:.0} m");
     params.area_ranges = std::iter::once(coco_eval::AreaRange { label: "all".into(), min: 0.0, max: 1e10 })
         .chain(RANGE_BANDS_M.iter().map(|&b| coco_eval::AreaRange { label: label(b), min: px(b.0), max: px(b.1) }))
@@ -212,7 +213,6 @@ fn per_range(grid: &Grid, gt: &CocoGt, dt: &CocoDt, drop_empty: bool) -> Result<
     let evaluator = Evaluator::new(gt, dt, params)?;
     let result = evaluator.evaluate();
     let evaluated: std::collections::HashSet<i64> = result.img_ids.iter().copied().collect();
-    let (sx, sy) = (grid.sensor_col, grid.sensor_row);
     Ok(RANGE_BANDS_M
         .iter()
         .map(|&b| {
@@ -221,7 +221,7 @@ fn per_range(grid: &Grid, gt: &CocoGt, dt: &CocoDt, drop_empty: bool) -> Result<
                 .annotations
                 .iter()
                 .filter(|a| evaluated.contains(&a.image_id) && !a.iscrowd)
-                .map(|a| (a.bbox[0] - sx).hypot(a.bbox[1] - sy))
+                .map(|a| size.of(IouType::Rotated, &a.bbox, a.area))
                 .filter(|&d| d >= px(b.0) && d <= px(b.1))
                 .count();
             RangeBand {

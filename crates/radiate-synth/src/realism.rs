@@ -314,18 +314,7 @@ pub fn measure_kinds(
     kinds: Option<&[String]>,
 ) -> Result<Measurement, RealismError> {
     config.validate()?;
-    let mut dirs = Vec::new();
-    for root in roots {
-        let found = radiate_io::discover(root)
-            .map_err(|source| RealismError::Read { path: root.clone(), source: Box::new(source) })?;
-        if found.sequences.is_empty() {
-            return Err(RealismError::Empty {
-                path: root.clone(),
-                what: "no RADIATE sequence (a folder with meta.json) here or in its sub-folders".into(),
-            });
-        }
-        dirs.extend(found.sequences);
-    }
+    let dirs = sequence_dirs(roots)?;
     let mut acc = Accumulator::new();
     let sync = SyncConfig::default();
     let mut measured = Vec::new();
@@ -370,17 +359,31 @@ pub fn measure_kinds(
     Ok(acc.finish(measured))
 }
 
-/// The kinds (meta.json `type`, e.g. `fog`) of the sequences under `roots`, sorted, each once.
-pub fn kinds(roots: &[PathBuf]) -> Result<Vec<String>, RealismError> {
-    let mut kinds = std::collections::BTreeSet::new();
+/// The sequence folders under each of `roots` (a sequence, or a folder of sequences); a root
+/// without any is an error naming it.
+fn sequence_dirs(roots: &[PathBuf]) -> Result<Vec<PathBuf>, RealismError> {
+    let mut dirs = Vec::new();
     for root in roots {
         let found = radiate_io::discover(root)
             .map_err(|source| RealismError::Read { path: root.clone(), source: Box::new(source) })?;
-        for dir in found.sequences {
-            let seq = Sequence::open(&dir)
-                .map_err(|source| RealismError::Read { path: dir.clone(), source: Box::new(source) })?;
-            kinds.insert(seq.meta().kind.clone());
+        if found.sequences.is_empty() {
+            return Err(RealismError::Empty {
+                path: root.clone(),
+                what: "no RADIATE sequence (a folder with meta.json) here or in its sub-folders".into(),
+            });
         }
+        dirs.extend(found.sequences);
+    }
+    Ok(dirs)
+}
+
+/// The kinds (meta.json `type`, e.g. `fog`) of the sequences under `roots`, sorted, each once.
+pub fn kinds(roots: &[PathBuf]) -> Result<Vec<String>, RealismError> {
+    let mut kinds = std::collections::BTreeSet::new();
+    for dir in sequence_dirs(roots)? {
+        let seq = Sequence::open(&dir)
+            .map_err(|source| RealismError::Read { path: dir.clone(), source: Box::new(source) })?;
+        kinds.insert(seq.meta().kind.clone());
     }
     Ok(kinds.into_iter().collect())
 }
@@ -409,19 +412,13 @@ pub fn format_by_kind(reports: &[(String, RealismReport)]) -> String {
     let Some((_, first)) = reports.first() else {
         return String::new();
     };
-    let real = |v: Option<f64>| match v {
-        Some(x) if x.abs() >= 1000.0 => format!("{x:.0}"),
-        Some(x) if x.abs() >= 10.0 => format!("{x:.1}"),
-        Some(x) => format!("{x:.3}"),
-        None => "-".to_string(),
-    };
     let mut out = format!("{:<30} {:>10}", "ratio by kind", "real");
     for (kind, _) in reports {
         out.push_str(&format!(" {kind:>9}"));
     }
     out.push('\n');
     for (i, row) in first.rows.iter().enumerate() {
-        out.push_str(&format!("{:<30} {:>10}", row.name, real(row.real)));
+        out.push_str(&format!("{:<30} {:>10}", row.name, value_cell(row.real)));
         for (_, r) in reports {
             let q = &r.rows[i];
             let cell = match (q.ratio, q.within) {
@@ -609,8 +606,8 @@ const CART_CORR_M: (f64, f64) = (15.0, 45.0);
 /// along a pixel row or column.
 const CART_CORR_SECTOR_DEG: f64 = 20.0;
 
-/// Grey minus its local mean over a `CORR_WINDOW` square (clipped at the borders), from an
-/// integral image of `img` (`w` x `h`, row-major; `integral` is `(w + 1) x (h + 1)`).
+/// The integral image of `img` (`w` x `h`, row-major): `(w + 1) x (h + 1)`, entry `(r, c)` the
+/// sum of the grey over rows `< r` and columns `< c`, for [`high_pass`].
 fn integral_image(img: &[u8], w: usize, h: usize) -> Vec<f64> {
     let mut integral = vec![0f64; (w + 1) * (h + 1)];
     for r in 0..h {
@@ -1133,15 +1130,19 @@ fn linear_components(mask: &[bool], w: usize, h: usize, config: &RealismConfig) 
     (total, linear)
 }
 
-/// The report as an aligned text table: statistic, real, synthetic, ratio, and a mark on rows
-/// outside the tolerance.
-pub fn format_table(report: &RealismReport) -> String {
-    let cell = |v: Option<f64>| match v {
+/// A measured value as the tables print it: 0, 1 or 3 decimals by its size, `-` when absent.
+fn value_cell(v: Option<f64>) -> String {
+    match v {
         Some(x) if x.abs() >= 1000.0 => format!("{x:.0}"),
         Some(x) if x.abs() >= 10.0 => format!("{x:.1}"),
         Some(x) => format!("{x:.3}"),
         None => "-".to_string(),
-    };
+    }
+}
+
+/// The report as an aligned text table: statistic, real, synthetic, ratio, and a mark on rows
+/// outside the tolerance.
+pub fn format_table(report: &RealismReport) -> String {
     let mut out = format!("{:<30} {:>10} {:>10} {:>7}\n", "statistic", "real", "synth", "ratio");
     for row in &report.rows {
         let mark = match row.within {
@@ -1152,8 +1153,8 @@ pub fn format_table(report: &RealismReport) -> String {
         out.push_str(&format!(
             "{:<30} {:>10} {:>10} {:>7}{mark}\n",
             row.name,
-            cell(row.real),
-            cell(row.synth),
+            value_cell(row.real),
+            value_cell(row.synth),
             row.ratio.map_or("-".to_string(), |q| format!("{q:.2}"))
         ));
     }
@@ -1227,18 +1228,23 @@ mod tests {
         assert_eq!(spaced(40, 12).len(), 12);
     }
 
+    /// `n` independent greys uniform over 20..=60 from an LCG seeded with `seed`.
+    fn lcg_greys(seed: u64, n: usize) -> Vec<f64> {
+        let mut state = seed;
+        (0..n)
+            .map(|_| {
+                state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+                20.0 + ((state >> 33) % 41) as f64
+            })
+            .collect()
+    }
+
     #[test]
     fn polar_speckle_correlations_of_a_built_image() {
         // g(r, c) = (u(r, c) + u(r + 1, c)) / 2 over independent u: neighbouring range bins share
         // half their terms (correlation 1/2), neighbouring azimuths nothing (0).
         let (w, h) = (radiate_io::radar::POLAR_AZIMUTHS as usize, radiate_io::radar::POLAR_RANGE_BINS as usize);
-        let mut state = 7u64;
-        let u: Vec<f64> = (0..w * (h + 1))
-            .map(|_| {
-                state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-                20.0 + ((state >> 33) % 41) as f64
-            })
-            .collect();
+        let u = lcg_greys(7, w * (h + 1));
         let img: Vec<u8> = (0..h)
             .flat_map(|r| (0..w).map(move |c| (r, c)))
             .map(|(r, c)| ((u[r * w + c] + u[(r + 1) * w + c]) / 2.0) as u8)
@@ -1266,13 +1272,7 @@ mod tests {
         // across it. Equal numbers of pairs from both kinds of sector pool to 1/4 along the
         // line of sight, and two pixels apart nothing is shared either way.
         let (w, h) = (600, 600);
-        let mut state = 11u64;
-        let u: Vec<f64> = (0..(w + 1) * h)
-            .map(|_| {
-                state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-                20.0 + ((state >> 33) % 41) as f64
-            })
-            .collect();
+        let u = lcg_greys(11, (w + 1) * h);
         let img: Vec<u8> = (0..h)
             .flat_map(|r| (0..w).map(move |c| (r, c)))
             .map(|(r, c)| ((u[r * (w + 1) + c] + u[r * (w + 1) + c + 1]) / 2.0) as u8)
