@@ -284,6 +284,16 @@ pub fn apply(sample: &Sample<'_>, out_w: usize, out_h: usize, t: &Affine) -> Sam
     let mut bev = vec![0u8; n_bev * out_plane];
     let inv = 1.0 / t.scale;
     let inverse = (t.rotate != 0.0).then(|| Rotation::new(-t.rotate, w, h));
+    // The continuous source position (pixel centres at integers) of output pixel (u, v):
+    // through the inverse scale and rotation, then the flips undone.
+    let source = |u: usize, v: usize| -> (f64, f64) {
+        let (rx, ry) = ((u as f64 + 0.5 + t.ox) * inv, (v as f64 + 0.5 + t.oy) * inv);
+        let (fx, fy) = match &inverse {
+            Some(r) => r.apply(rx, ry),
+            None => (rx, ry),
+        };
+        (if t.hflip { w as f64 - fx } else { fx } - 0.5, if t.vflip { h as f64 - fy } else { fy } - 0.5)
+    };
     // Whole-pixel offsets, no scaling and a multiple of 90 degrees (on the square prepared
     // images): every output pixel centre lands on an input pixel centre, so the radar is copied
     // (what bilinear sampling gives there) instead of interpolated.
@@ -292,33 +302,54 @@ pub fn apply(sample: &Sample<'_>, out_w: usize, out_h: usize, t: &Affine) -> Sam
         && t.oy.fract() == 0.0
         && t.rotate.rem_euclid(90.0) == 0.0
         && (t.rotate.rem_euclid(180.0) == 0.0 || w == h);
-    for v in 0..out_h {
-        // Continuous source coordinates in the flipped, rotated frame.
-        let ry = (v as f64 + 0.5 + t.oy) * inv;
-        for u in 0..out_w {
-            let rx = (u as f64 + 0.5 + t.ox) * inv;
-            let (fx, fy) = match &inverse {
-                Some(r) => r.apply(rx, ry),
-                None => (rx, ry),
-            };
-            // Undo the flips; pixel centres at +0.5.
-            let sx_f = if t.hflip { w as f64 - fx } else { fx } - 0.5;
-            let sy_f = if t.vflip { h as f64 - fy } else { fy } - 0.5;
-            let o = v * out_w + u;
-            let nx = sx_f.round();
-            let ny = sy_f.round();
-            let inside = nx >= 0.0 && ny >= 0.0 && (nx as usize) < w && (ny as usize) < h;
-            let i = if inside { ny as usize * w + nx as usize } else { 0 };
-            radar[o] = if !exact {
-                bilinear(&sample.radar, w, h, sx_f, sy_f)
-            } else if inside {
-                sample.radar[i]
-            } else {
-                0
-            };
-            if n_bev > 0 && inside {
-                for c in 0..n_bev {
-                    bev[c * out_plane + o] = sample.bev[c * plane + i];
+    if exact {
+        // The map is then integer and affine: source = origin + u * du + v * dv, with each
+        // step one of (+-1, 0), (0, +-1). Walking it with integer steps gives the pixels the
+        // per-pixel rounding gives (`exact_per_pixel`; test
+        // `exact_copies_walk_the_pixels_rounding_picks`), one clipped run per output row and
+        // plane: a slice copy when the row runs along the source's rows.
+        let at = |u: usize, v: usize| {
+            let (x, y) = source(u, v);
+            (x.round() as i64, y.round() as i64)
+        };
+        let origin = at(0, 0);
+        let (du, dv) = ((at(1, 0).0 - origin.0, at(1, 0).1 - origin.1), (at(0, 1).0 - origin.0, at(0, 1).1 - origin.1));
+        debug_assert!(du.0.abs() + du.1.abs() == 1 && dv.0.abs() + dv.1.abs() == 1, "unit steps {du:?} {dv:?}");
+        let planes = std::iter::once((&sample.radar[..], &mut radar[..]))
+            .chain(sample.bev.chunks_exact(plane).zip(bev.chunks_exact_mut(out_plane)));
+        for (src, dst) in planes {
+            for v in 0..out_h {
+                let (x0, y0) = (origin.0 + dv.0 * v as i64, origin.1 + dv.1 * v as i64);
+                let (xs, xe) = inside_run(x0, du.0, w, out_w);
+                let (ys, ye) = inside_run(y0, du.1, h, out_w);
+                let (lo, hi) = (xs.max(ys), xe.min(ye));
+                if lo >= hi {
+                    continue;
+                }
+                let row = &mut dst[v * out_w..][lo..hi];
+                let first = (y0 + du.1 * lo as i64) as usize * w + (x0 + du.0 * lo as i64) as usize;
+                let step = du.1 * w as i64 + du.0;
+                if step == 1 {
+                    row.copy_from_slice(&src[first..first + row.len()]);
+                } else {
+                    for (k, out) in row.iter_mut().enumerate() {
+                        *out = src[(first as i64 + step * k as i64) as usize];
+                    }
+                }
+            }
+        }
+    } else {
+        for v in 0..out_h {
+            for u in 0..out_w {
+                let (sx_f, sy_f) = source(u, v);
+                let o = v * out_w + u;
+                radar[o] = bilinear(&sample.radar, w, h, sx_f, sy_f);
+                let (nx, ny) = (sx_f.round(), sy_f.round());
+                if n_bev > 0 && nx >= 0.0 && ny >= 0.0 && (nx as usize) < w && (ny as usize) < h {
+                    let i = ny as usize * w + nx as usize;
+                    for c in 0..n_bev {
+                        bev[c * out_plane + o] = sample.bev[c * plane + i];
+                    }
                 }
             }
         }
@@ -333,6 +364,49 @@ pub fn apply(sample: &Sample<'_>, out_w: usize, out_h: usize, t: &Affine) -> Sam
         }
     }
     Sample { width: out_w, height: out_h, radar: radar.into(), bev: bev.into(), boxes, classes }
+}
+
+/// The outputs `u` in `[0, m)` whose source coordinate `a + d * u` (`d` in -1, 0, 1) lies in
+/// `[0, n)`, as a half-open run `(lo, hi)` (empty when `lo >= hi`).
+fn inside_run(a: i64, d: i64, n: usize, m: usize) -> (usize, usize) {
+    let (n, m) = (n as i64, m as i64);
+    let (lo, hi) = match d {
+        0 if (0..n).contains(&a) => (0, m),
+        0 => (0, 0),
+        1 => (-a, n - a),
+        _ => (a - n + 1, a + 1),
+    };
+    (lo.clamp(0, m) as usize, hi.clamp(0, m) as usize)
+}
+
+/// The rule [`apply`]'s exact path walks with integer steps, computed per pixel as `apply` did
+/// before session 35: each output pixel takes the input pixel nearest its source position, 0
+/// outside. Returns the radar plane and the BEV planes. The reference of the tests and of the
+/// `augment_exact` benchmark (benches/augment.rs); valid only for the transforms `apply` copies
+/// exactly (no scaling, whole-pixel offsets, quarter turns on square frames).
+#[doc(hidden)]
+pub fn exact_per_pixel(sample: &Sample<'_>, out_w: usize, out_h: usize, t: &Affine) -> (Vec<u8>, Vec<u8>) {
+    let (w, h) = (sample.width, sample.height);
+    let (plane, out_plane) = (w * h, out_w * out_h);
+    let n_bev = sample.bev.len() / plane.max(1);
+    let (mut radar, mut bev) = (vec![0u8; out_plane], vec![0u8; n_bev * out_plane]);
+    let inverse = (t.rotate != 0.0).then(|| Rotation::new(-t.rotate, w, h));
+    for v in 0..out_h {
+        for u in 0..out_w {
+            let (rx, ry) = (u as f64 + 0.5 + t.ox, v as f64 + 0.5 + t.oy);
+            let (fx, fy) = inverse.map_or((rx, ry), |r| r.apply(rx, ry));
+            let sx = (if t.hflip { w as f64 - fx } else { fx } - 0.5).round();
+            let sy = (if t.vflip { h as f64 - fy } else { fy } - 0.5).round();
+            if sx >= 0.0 && sy >= 0.0 && (sx as usize) < w && (sy as usize) < h {
+                let (o, i) = (v * out_w + u, sy as usize * w + sx as usize);
+                radar[o] = sample.radar[i];
+                for c in 0..n_bev {
+                    bev[c * out_plane + o] = sample.bev[c * plane + i];
+                }
+            }
+        }
+    }
+    (radar, bev)
 }
 
 /// Bilinear sample of a u8 plane at (x, y) (pixel centres at integers), 0 outside.
@@ -371,6 +445,30 @@ mod tests {
     fn argmax(plane: &[u8], w: usize) -> (usize, usize) {
         let i = plane.iter().enumerate().max_by_key(|(_, v)| **v).unwrap().0;
         (i % w, i / w)
+    }
+
+    #[test]
+    fn exact_copies_walk_the_pixels_rounding_picks() {
+        // The integer walk of `apply`'s exact path against the per-pixel rule it replaces
+        // (`exact_per_pixel`), for every flip, every quarter turn and crops inside, across and
+        // beyond the frame.
+        let (w, h) = (12, 12);
+        let radar: Vec<u8> = (0..w * h).map(|i| (i * 37 % 251 + 1) as u8).collect();
+        let bev: Vec<u8> = (0..2 * w * h).map(|i| (i * 13 % 241 + 1) as u8).collect();
+        let s = Sample { width: w, height: h, radar: radar.into(), bev: bev.into(), boxes: vec![], classes: vec![] };
+        for (out_w, out_h) in [(5, 7), (12, 12), (16, 14)] {
+            for rotate in [0.0, 90.0, -90.0, 180.0] {
+                for (ox, oy) in [(0.0, 0.0), (3.0, 5.0), (-4.0, 2.0), (9.0, -3.0)] {
+                    for (hflip, vflip) in [(false, false), (true, false), (false, true), (true, true)] {
+                        let t = Affine { hflip, vflip, rotate, scale: 1.0, ox, oy };
+                        let out = apply(&s, out_w, out_h, &t);
+                        let (radar, bev) = exact_per_pixel(&s, out_w, out_h, &t);
+                        assert_eq!(&out.radar[..], &radar[..], "{t:?}");
+                        assert_eq!(&out.bev[..], &bev[..], "{t:?}");
+                    }
+                }
+            }
+        }
     }
 
     #[test]
