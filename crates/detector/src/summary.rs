@@ -31,12 +31,15 @@ pub struct ModelSummary {
     /// FLOPs of the RPN head on the backbone's map for one image (3x3 conv, objectness and
     /// delta 1x1 convs).
     pub rpn_flops: u64,
+    /// FLOPs of the RoI stage's thin feature map for one image (its 1x1 convolution,
+    /// `head.roi.thin_channels`; 0 when off).
+    pub roi_map_flops: u64,
     /// FLOPs of the box head for one RoI (its FC layers, class and box outputs; the pooling's
     /// bilinear sampling is not counted).
     pub box_head_flops_per_roi: u64,
-    /// One inference: backbone + RPN + the box head on `post_nms_topk_test` RoIs.
+    /// One inference: backbone + RPN + the thin map + the box head on `post_nms_topk_test` RoIs.
     pub infer_flops: u64,
-    /// One training step on one image: 3 x the forward of backbone + RPN + the box head on
+    /// One training step on one image: 3 x the forward of backbone + RPN + the thin map + the box head on
     /// `batch_size_per_image` sampled RoIs (backward ~ 2 x forward, the usual count for
     /// convolutions and matmuls, Kaplan et al. 2020 §2.1).
     pub train_flops_per_image: u64,
@@ -52,10 +55,13 @@ impl ModelSummary {
         let head_params = head_param_count(cfg.head.clone(), b.out_channels, b.stride())?;
         let (map_h, map_w) = (b.input.height / b.stride(), b.input.width / b.stride());
         let rpn_flops = rpn_flops(&cfg.head, b.out_channels, map_h * map_w);
-        let box_head_flops_per_roi = box_head_flops_per_roi(&cfg.head, b.out_channels);
-        let infer_flops = backbone_flops + rpn_flops + cfg.head.rpn.post_nms_topk_test as u64 * box_head_flops_per_roi;
-        let train_forward =
-            backbone_flops + rpn_flops + cfg.head.roi.batch_size_per_image as u64 * box_head_flops_per_roi;
+        let thin = cfg.head.roi.thin_channels as u64;
+        let roi_map_flops = 2 * (map_h * map_w) as u64 * b.out_channels as u64 * thin;
+        let pooled_channels = if thin > 0 { cfg.head.roi.thin_channels } else { b.out_channels };
+        let box_head_flops_per_roi = box_head_flops_per_roi(&cfg.head, pooled_channels);
+        let image_flops = backbone_flops + rpn_flops + roi_map_flops;
+        let infer_flops = image_flops + cfg.head.rpn.post_nms_topk_test as u64 * box_head_flops_per_roi;
+        let train_forward = image_flops + cfg.head.roi.batch_size_per_image as u64 * box_head_flops_per_roi;
         Ok(Self {
             input_size: [b.input.height, b.input.width],
             blocks,
@@ -64,6 +70,7 @@ impl ModelSummary {
             total_params: backbone_params + head_params,
             backbone_flops,
             rpn_flops,
+            roi_map_flops,
             box_head_flops_per_roi,
             infer_flops,
             train_flops_per_image: 3 * train_forward,
@@ -80,8 +87,8 @@ fn rpn_flops(head: &HeadConfig, channels: usize, positions: usize) -> u64 {
 }
 
 /// 2 x multiply-accumulates of the box head (rpn-obb `RoiHeads`) for one RoI: `num_fc` FC layers
-/// of `fc_dim` on the pooled `C x P x P` features (plus the pooled image when enabled), then the
-/// class (`K + 1`) and box (`5 K`) outputs.
+/// of `fc_dim` on the pooled `C x P x P` features (`C` the thin map's channels when it is on;
+/// plus the pooled image when enabled), then the class (`K + 1`) and box (`5 K`) outputs.
 fn box_head_flops_per_roi(head: &HeadConfig, channels: usize) -> u64 {
     let roi = &head.roi;
     let image_dim = roi.image_pool().map_or(0, |ip| ip.channels * ip.pooled * ip.pooled);
@@ -166,6 +173,30 @@ mod tests {
         assert_eq!(s.infer_flops, s.backbone_flops + s.rpn_flops + 1000 * s.box_head_flops_per_roi);
         assert_eq!(s.train_flops_per_image, 3 * (s.backbone_flops + s.rpn_flops + 128 * s.box_head_flops_per_roi));
         assert!((390e9..420e9).contains(&(s.infer_flops as f64)), "{}", s.infer_flops);
+    }
+
+    /// The thin map's 1x1 convolution is counted once per image and the box head on its
+    /// channels: `tiny` at 576 x 576 (36 x 36 cells of 128 channels) with a 32-channel map.
+    #[test]
+    fn the_thin_map_is_counted_per_image_and_narrows_the_box_head() {
+        let mut head = HeadConfig::default();
+        head.roi.fc_dim = 256;
+        head.roi.thin_channels = 32;
+        let cfg = ModelConfig { backbone: FusionNetConfig::tiny(), head: head.clone() };
+        let s = ModelSummary::of(&cfg).unwrap();
+        assert_eq!(s.roi_map_flops, 2 * 36 * 36 * 128 * 32);
+        // 32 x 7 x 7 = 1568 -> 256 -> 256 -> (2 + 5).
+        assert_eq!(s.box_head_flops_per_roi, 2 * (1568 * 256 + 256 * 256 + 256 * 7));
+        let image = s.backbone_flops + s.rpn_flops + s.roi_map_flops;
+        assert_eq!(s.infer_flops, image + 1000 * s.box_head_flops_per_roi);
+        assert_eq!(s.train_flops_per_image, 3 * (image + 128 * s.box_head_flops_per_roi));
+        // The map's weights (32 x 128 + 32) are the head's only new parameters; fc1 shrinks by
+        // (128 - 32) x 49 x 256.
+        head.roi.thin_channels = 0;
+        let wide = head_param_count(head.clone(), 128, 16).unwrap();
+        head.roi.thin_channels = 32;
+        let thin = head_param_count(head, 128, 16).unwrap();
+        assert_eq!(wide - thin, 96 * 49 * 256 - (32 * 128 + 32));
     }
 
     #[test]

@@ -83,6 +83,16 @@ pub struct RoiConfig {
     /// finely the head can place its edges; the image keeps every pixel.
     #[serde(default)]
     pub image_pool: ImagePoolConfig,
+    /// Channels of a thin feature map that the RoI stage pools instead of the backbone's map:
+    /// a 1x1 convolution and ReLU from the backbone's `C` channels to these, computed once per
+    /// image before ROIAlignRotated. 0 = off (the paper's head pools the backbone's map). The
+    /// idea is Light-Head R-CNN's (Li et al. 2017, arXiv:1711.07264, section 3.2): the box
+    /// head's first FC layer takes `C x 7 x 7` inputs per RoI, so for a small backbone it is
+    /// most of a training step, and a thin map makes it and the pooling cheaper by `C / thin`.
+    /// Light-Head forms its thin map with a large separable convolution; radfuse uses a 1x1
+    /// convolution (docs/TRAINING.md).
+    #[serde(default)]
+    pub thin_channels: usize,
 }
 
 /// Settings of [`RoiConfig::image_pool`].
@@ -177,6 +187,7 @@ impl Default for RoiConfig {
             detections_per_image: default_dets(),
             fold_target_angles: crate::rpn::default_fold(),
             image_pool: ImagePoolConfig::default(),
+            thin_channels: 0,
         }
     }
 }
@@ -293,6 +304,9 @@ pub struct RoiStats {
 #[derive(Debug)]
 pub struct RoiHeads {
     cfg: RoiConfig,
+    /// The 1x1 convolution to the thin map (`thin.weight` `(C_thin, C, 1, 1)`, `thin.bias`),
+    /// when `cfg.thin_channels > 0`.
+    thin: Option<(Tensor, Tensor)>,
     head: BoxHead,
     spatial_scale: f32,
 }
@@ -300,8 +314,34 @@ pub struct RoiHeads {
 impl RoiHeads {
     /// An RoI stage on `in_channels` features at `stride` pixels per cell.
     pub fn new(cfg: RoiConfig, in_channels: usize, stride: usize, vb: VarBuilder) -> candle_core::Result<Self> {
-        let head = BoxHead::new(&cfg, in_channels, vb)?;
-        Ok(Self { cfg, head, spatial_scale: 1.0 / stride as f32 })
+        let (thin, pooled_channels) = if cfg.thin_channels > 0 {
+            // Kaiming-uniform weights (He et al. 2015; fan-in C, gain sqrt(2) for the ReLU), bias 0.
+            let bound = (6.0 / in_channels as f64).sqrt();
+            let tvb = vb.pp("thin");
+            let w = tvb.get_with_hints(
+                (cfg.thin_channels, in_channels, 1, 1),
+                "weight",
+                Init::Uniform { lo: -bound, up: bound },
+            )?;
+            let b = tvb.get_with_hints(cfg.thin_channels, "bias", Init::Const(0.0))?;
+            (Some((w, b)), cfg.thin_channels)
+        } else {
+            (None, in_channels)
+        };
+        let head = BoxHead::new(&cfg, pooled_channels, vb)?;
+        Ok(Self { cfg, thin, head, spatial_scale: 1.0 / stride as f32 })
+    }
+
+    /// The map the RoIs are pooled from: `features` `(B, C, H, W)` itself, or its thin map
+    /// `(B, C_thin, H, W)` (`relu(W x + b)` at every cell) when `thin_channels` is set.
+    fn pooling_map(&self, features: &Tensor) -> candle_core::Result<Tensor> {
+        let Some((w, b)) = &self.thin else {
+            return Ok(features.clone());
+        };
+        let (bsz, c, h, wd) = features.dims4()?;
+        let ct = w.dim(0)?;
+        let y = tensor_ops::shared_weight_matmul(&w.reshape((ct, c))?, &features.reshape((bsz, c, h * wd))?)?;
+        tensor_ops::relu(&tensor_ops::add_bias(&y.reshape((bsz, ct, h, wd))?, b, 1)?)
     }
 
     /// The configuration.
@@ -389,7 +429,7 @@ impl RoiHeads {
             return Ok((zero.clone(), zero, stats));
         }
         let rois = Tensor::from_vec(rois, (n, 6), dev)?;
-        let pooled = roi_align_rotated(features, &rois, self.spatial_scale, self.cfg.pooler)?;
+        let pooled = roi_align_rotated(&self.pooling_map(features)?, &rois, self.spatial_scale, self.cfg.pooler)?;
         let pooled_image = self.pool_image(image, &rois)?;
         let (logits, deltas) = self.head.forward(&pooled, pooled_image.as_ref())?;
         let cls = candle_nn::loss::cross_entropy(&logits, &Tensor::from_vec(classes, n, dev)?)?;
@@ -427,7 +467,8 @@ impl RoiHeads {
             return Ok(vec![Vec::new(); proposals.len()]);
         }
         let rois = Tensor::from_vec(rois, (n, 6), features.device())?;
-        let pooled = roi_align_rotated(&features.detach(), &rois, self.spatial_scale, self.cfg.pooler)?;
+        let pooled =
+            roi_align_rotated(&self.pooling_map(&features.detach())?, &rois, self.spatial_scale, self.cfg.pooler)?;
         let pooled_image = self.pool_image(image, &rois)?;
         let (logits, deltas) = self.head.forward(&pooled, pooled_image.as_ref())?;
         let probs: Vec<f32> = candle_nn::ops::softmax_last_dim(&logits)?
@@ -523,5 +564,52 @@ mod tests {
         let (blank, under, far) = (score((60, 0)), score((30, 28)), score((0, 60)));
         assert_eq!(blank, far);
         assert_ne!(blank, under);
+    }
+
+    #[test]
+    fn the_thin_map_is_a_relu_of_a_1x1_convolution_and_trains() {
+        use rand::SeedableRng;
+        let dev = Device::Cpu;
+        let cfg = RoiConfig { fc_dim: 8, thin_channels: 3, ..RoiConfig::default() };
+        let map = VarMap::new();
+        let heads = RoiHeads::new(cfg, 5, 4, VarBuilder::from_varmap(&map, DType::F32, &dev)).unwrap();
+        {
+            let vars = map.data().lock().unwrap();
+            assert_eq!(vars["thin.weight"].dims(), [3, 5, 1, 1]);
+            assert_eq!(vars["thin.bias"].dims(), [3]);
+            // fc1 takes the thin map's 3 x 7 x 7 bins, not the backbone's 5 x 7 x 7.
+            assert_eq!(vars["fc1.weight"].dims(), [8, 3 * 49]);
+            let bias = Tensor::new(&[0.1f32, -0.2, 0.3], &dev).unwrap();
+            vars["thin.bias"].set(&bias).unwrap();
+        }
+        // The map against the sum written out: relu(b[o] + sum_c w[o, c] x[c]) at every cell.
+        let x: Vec<f32> = (0..2 * 5 * 6 * 4).map(|i| ((i * 37 % 23) as f32 - 11.0) / 7.0).collect();
+        let features = Tensor::from_vec(x.clone(), (2, 5, 6, 4), &dev).unwrap();
+        let thin = heads.pooling_map(&features).unwrap();
+        assert_eq!(thin.dims(), [2, 3, 6, 4]);
+        let got: Vec<f32> = thin.flatten_all().unwrap().to_vec1().unwrap();
+        let (w, b) = heads.thin.as_ref().unwrap();
+        let w: Vec<f32> = w.flatten_all().unwrap().to_vec1().unwrap();
+        let b: Vec<f32> = b.to_vec1().unwrap();
+        for n in 0..2 {
+            for o in 0..3 {
+                for cell in 0..24 {
+                    let sum: f32 = b[o] + (0..5).map(|c| w[o * 5 + c] * x[(n * 5 + c) * 24 + cell]).sum::<f32>();
+                    let v = got[(n * 3 + o) * 24 + cell];
+                    assert!((v - sum.max(0.0)).abs() < 1e-5, "image {n} channel {o} cell {cell}: {v} vs {sum}");
+                }
+            }
+        }
+        // The RoI losses reach the map's weights.
+        let target = ImageTargets { boxes: vec![Obb::new(10.0, 12.0, 8.0, 4.0, 0.0)], classes: vec![0] };
+        let proposals = vec![vec![Proposal { obb: Obb::new(11.0, 12.0, 8.0, 4.0, 0.0), logit: 0.0 }], vec![]];
+        let targets = [target.clone(), ImageTargets { boxes: vec![], classes: vec![] }];
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
+        let (cls, reg, stats) = heads.losses(&features, None, &proposals, &targets, &mut rng).unwrap();
+        assert!(stats.fg > 0);
+        let grads = (cls + reg).unwrap().backward().unwrap();
+        let vars = map.data().lock().unwrap();
+        let g = grads.get(vars["thin.weight"].as_tensor()).expect("a gradient for thin.weight");
+        assert!(g.abs().unwrap().sum_all().unwrap().to_scalar::<f32>().unwrap() > 0.0);
     }
 }

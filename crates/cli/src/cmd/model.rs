@@ -89,8 +89,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     println!("{:<20} {:>12}", "head (rpn-obb)", s.head_params);
     println!("{:<20} {:>12}", "total", s.total_params);
     let g = |f: u64| f as f64 / 1e9;
+    let thin = if s.roi_map_flops > 0 { format!(", thin RoI map {:.3}", g(s.roi_map_flops)) } else { String::new() };
     println!(
-        "GFLOPs: RPN {:.3}, box head {:.4} per RoI; inference {:.3}, training step {:.3} per image",
+        "GFLOPs: RPN {:.3}{thin}, box head {:.4} per RoI; inference {:.3}, training step {:.3} per image",
         g(s.rpn_flops),
         g(s.box_head_flops_per_roi),
         g(s.infer_flops),
