@@ -149,8 +149,8 @@ mod tests {
     #[test]
     fn the_tiny_preset_counts_the_head_it_trains() {
         // 196,194 backbone + 1,858,215 head: the trainable tensors of a `tiny` checkpoint
-        // (docs/BENCHMARKS.md; torch_train_step.py's mirror has the same count).
-        // The tiny training preset's head: anchors 16/22/32/64 and a 256-wide box head.
+        // before session 35's thin RoI map (docs/BENCHMARKS.md).
+        // The tiny training preset's head then: anchors 16/22/32/64 and a 256-wide box head.
         let cfg = FusionNetConfig::tiny();
         let mut head_cfg = HeadConfig::default();
         head_cfg.rpn.anchors.sizes = vec![16.0, 22.0, 32.0, 64.0];

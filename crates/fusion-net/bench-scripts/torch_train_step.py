@@ -4,13 +4,15 @@ Mirrors the demo configuration (xtask/demo.toml): the tiny mid-fusion backbone
 (torch_bench.TinyMid, FusionNetConfig::tiny()) on a batch of two 384x384 crops (radar and BEV,
 3 channels each), the RPN head (3x3 conv 128 -> 128 + ReLU, 1x1 objectness for A = 48 anchors
 and 1x1 deltas 5A) with BCE on 256 sampled anchors per image and L1 on the positives, the RoI
-stage on 128 RoIs per image (rotated 7x7 bilinear pooling written with affine_grid +
-grid_sample, one sample per bin, standing in for ROIAlignRotated), FC 6272 -> 256 -> 256, class
-(2) and box (5) outputs with cross-entropy and L1, then backward and an AdamW step.
+stage on 128 RoIs per image (a thin map, 1x1 conv 128 -> 32 + ReLU, pooled by a rotated 7x7
+bilinear pooling written with affine_grid + grid_sample, one sample per bin, standing in for
+ROIAlignRotated; `--thin 0` pools the 128 channels as `tiny` did before session 35), FC 1568 ->
+256 -> 256, class (2) and box (5) outputs with cross-entropy and L1, then backward and an AdamW
+step.
 Not included (so PyTorch gets the benefit): anchor matching, proposal decoding and NMS, data
 loading. radfuse's measured step includes all of them.
 
-Run: python3 crates/fusion-net/bench-scripts/torch_train_step.py [--repeats 20] [--threads 2]
+Run: python3 crates/fusion-net/bench-scripts/torch_train_step.py [--repeats 20] [--threads 2] [--thin 32]
 """
 import argparse
 import math
@@ -28,12 +30,14 @@ STRIDE = 16
 
 
 class Head(nn.Module):
-    def __init__(s, c=128, fc=256):
+    def __init__(s, c=128, fc=256, thin=32):
         super().__init__()
         s.conv = nn.Conv2d(c, c, 3, padding=1)
         s.obj = nn.Conv2d(c, A, 1)
         s.deltas = nn.Conv2d(c, 5 * A, 1)
-        s.fc1 = nn.Linear(c * POOLED * POOLED, fc)
+        # head.roi.thin_channels (tiny: 32): the map the RoIs are pooled from.
+        s.thin = nn.Conv2d(c, thin, 1) if thin else None
+        s.fc1 = nn.Linear((thin or c) * POOLED * POOLED, fc)
         s.fc2 = nn.Linear(fc, fc)
         s.cls = nn.Linear(fc, 2)
         s.box = nn.Linear(fc, 5)
@@ -60,11 +64,12 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--repeats", type=int, default=20)
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--thin", type=int, default=32, help="thin RoI map channels (tiny: 32; 0 = off)")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     torch.manual_seed(0)
     t = dict(TINY, size=384)
-    net, head = TinyMid(t).train(), Head()
+    net, head = TinyMid(t).train(), Head(thin=args.thin)
     params = list(net.parameters()) + list(head.parameters())
     opt = torch.optim.AdamW(params, lr=1e-3, weight_decay=1e-4)
     b, size = 2, t["size"]
@@ -90,7 +95,8 @@ def main():
         d = torch.gather(dl, 1, anchor_idx[..., None].expand(-1, -1, 5))
         rpn = F.binary_cross_entropy_with_logits(o, anchor_lbl) + \
             10 * ((d - anchor_tgt).abs().sum(-1) * anchor_lbl).sum() / (b * fh * fh)
-        p = rotated_pool(f, rois).flatten(1)
+        m = F.relu(head.thin(f)) if head.thin is not None else f
+        p = rotated_pool(m, rois).flatten(1)
         h = F.relu(head.fc2(F.relu(head.fc1(p))))
         cls, box = head.cls(h), head.box(h)
         fg = roi_cls.float()

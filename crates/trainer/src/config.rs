@@ -191,7 +191,7 @@ impl TrainConfig {
 
     /// A CPU-sized run: the `tiny` backbone on full-resolution prepared frames (0.174 m/px, the
     /// paper's grid), batches of two 384x384 training crops, AdamW, evaluation on whole frames,
-    /// a narrower box head and fewer proposals, a short warm-up. Anchors 16, 22, 32, 64 px: the
+    /// a narrower box head on a thin RoI feature map and fewer proposals, a short warm-up. Anchors 16, 22, 32, 64 px: the
     /// middle three of the RADIATE baseline's 8..128, which span RADIATE's vehicles (car ~15x33 px, bus ~27x74 px),
     /// plus 22 px, a car's own size (15.6 x 31 px at ratio 2): with 16 and 32 alone the best
     /// anchor of a car reaches rotated IoU 0.45 on average (docs/FUSION_ANALYSIS.md); on the
@@ -212,6 +212,13 @@ impl TrainConfig {
         cfg.head.rpn.pre_nms_topk_test = 1000;
         cfg.head.rpn.post_nms_topk_test = 300;
         cfg.head.roi.fc_dim = 256;
+        // The box head pools a 32-channel thin map of the 128-channel features (Light-Head
+        // R-CNN's thin feature map; `head.roi.thin_channels`): fc1 was most of a step's FLOPs,
+        // and the step is 37% (mid fusion) to 40% (radar only) shorter with it. On the demo's
+        // data, in the same training time (3400 / 4400 iterations against 2800), AP50 0.088 /
+        // 0.074 (mid, seeds 0 / 1) against 0.061 (seed 0) and 0.060 / 0.087 (radar only)
+        // against 0.047 / 0.063 / 0.047 (docs/BENCHMARKS.md, session 35).
+        cfg.head.roi.thin_channels = 32;
         // Plain L1 in the RPN (detectron2's default), as `tiny` was tuned with; `paper` uses
         // smooth L1 (Eq. 5).
         cfg.head.rpn.smooth_l1_beta = 0.0;
@@ -459,9 +466,9 @@ mod tests {
         want.augment.quarter_turn_prob = 0.5;
         want.run.eval_period = 0;
         want.run.final_eval = false;
-        want.run.iterations = 2800;
-        want.solver.steps = vec![2380];
-        want.run.average_from = Some(2380);
+        want.run.iterations = 3400;
+        want.solver.steps = vec![2890];
+        want.run.average_from = Some(2890);
         want.run.average_period = 10;
         assert_eq!(cfg, want);
     }

@@ -119,12 +119,13 @@ mod tests {
 
     #[test]
     fn the_tiny_preset_counts_the_head_it_trains() {
-        // 196,194 backbone + 1,858,215 head: the trainable tensors of a `tiny` checkpoint
+        // 196,194 backbone + 658,119 head: the trainable tensors of a `tiny` checkpoint
         // (1,848,927 with session 4's three anchor sizes, docs/BENCHMARKS.md; session 25's
-        // 22-px anchor adds 12 anchors x 6 outputs x 129 weights; torch_train_step.py's mirror
-        // has the same count).
+        // 22-px anchor adds 12 anchors x 6 outputs x 129 weights, 1,858,215; session 35's
+        // 32-channel thin RoI map takes 96 x 49 x 256 weights out of fc1 and adds its own
+        // 32 x 128 + 32; torch_train_step.py's mirror has the same count).
         let cfg = ModelConfig { backbone: FusionNetConfig::tiny(), head: preset_head("tiny") };
-        assert_eq!(ModelSummary::of(&cfg).unwrap().head_params, 1_858_215);
+        assert_eq!(ModelSummary::of(&cfg).unwrap().head_params, 658_119);
         assert_eq!(preset_head("paper"), TrainConfig::paper().head);
         assert_eq!(preset_head("a/file.toml"), HeadConfig::default());
     }
