@@ -215,9 +215,9 @@ impl TrainConfig {
         // The box head pools a 32-channel thin map of the 128-channel features (Light-Head
         // R-CNN's thin feature map; `head.roi.thin_channels`): fc1 was most of a step's FLOPs,
         // and the step is 37% (mid fusion) to 40% (radar only) shorter with it. On the demo's
-        // data, in the same training time (3400 / 4400 iterations against 2800), AP50 0.088 /
-        // 0.074 (mid, seeds 0 / 1) against 0.061 (seed 0) and 0.060 / 0.087 (radar only)
-        // against 0.047 / 0.063 / 0.047 (docs/BENCHMARKS.md, session 35).
+        // data, 3400 iterations with it (less time than 2800 without) give AP50 0.088 / 0.074
+        // (mid fusion, seeds 0 / 1) against 0.061 / 0.087, and radar only 0.061 / 0.064 against
+        // 0.047 / 0.063: no measurable cost in AP50 (docs/BENCHMARKS.md, session 35).
         cfg.head.roi.thin_channels = 32;
         // Plain L1 in the RPN (detectron2's default), as `tiny` was tuned with; `paper` uses
         // smooth L1 (Eq. 5).
