@@ -466,9 +466,9 @@ mod tests {
         want.augment.quarter_turn_prob = 0.5;
         want.run.eval_period = 0;
         want.run.final_eval = false;
-        want.run.iterations = 3400;
-        want.solver.steps = vec![2890];
-        want.run.average_from = Some(2890);
+        want.run.iterations = 3000;
+        want.solver.steps = vec![2550];
+        want.run.average_from = Some(2550);
         want.run.average_period = 10;
         assert_eq!(cfg, want);
     }
