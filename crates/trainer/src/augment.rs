@@ -282,18 +282,7 @@ pub fn apply(sample: &Sample<'_>, out_w: usize, out_h: usize, t: &Affine) -> Sam
     let mut radar = vec![0u8; out_plane];
     let n_bev = sample.bev.len() / plane.max(1);
     let mut bev = vec![0u8; n_bev * out_plane];
-    let inv = 1.0 / t.scale;
-    let inverse = (t.rotate != 0.0).then(|| Rotation::new(-t.rotate, w, h));
-    // The continuous source position (pixel centres at integers) of output pixel (u, v):
-    // through the inverse scale and rotation, then the flips undone.
-    let source = |u: usize, v: usize| -> (f64, f64) {
-        let (rx, ry) = ((u as f64 + 0.5 + t.ox) * inv, (v as f64 + 0.5 + t.oy) * inv);
-        let (fx, fy) = match &inverse {
-            Some(r) => r.apply(rx, ry),
-            None => (rx, ry),
-        };
-        (if t.hflip { w as f64 - fx } else { fx } - 0.5, if t.vflip { h as f64 - fy } else { fy } - 0.5)
-    };
+    let map = SourceMap::new(t, w, h);
     // Whole-pixel offsets, no scaling and a multiple of 90 degrees (on the square prepared
     // images): every output pixel centre lands on an input pixel centre, so the radar is copied
     // (what bilinear sampling gives there) instead of interpolated.
@@ -309,7 +298,7 @@ pub fn apply(sample: &Sample<'_>, out_w: usize, out_h: usize, t: &Affine) -> Sam
         // `exact_copies_walk_the_pixels_rounding_picks`), one clipped run per output row and
         // plane: a slice copy when the row runs along the source's rows.
         let at = |u: usize, v: usize| {
-            let (x, y) = source(u, v);
+            let (x, y) = map.at(u, v);
             (x.round() as i64, y.round() as i64)
         };
         let origin = at(0, 0);
@@ -341,7 +330,7 @@ pub fn apply(sample: &Sample<'_>, out_w: usize, out_h: usize, t: &Affine) -> Sam
     } else {
         for v in 0..out_h {
             for u in 0..out_w {
-                let (sx_f, sy_f) = source(u, v);
+                let (sx_f, sy_f) = map.at(u, v);
                 let o = v * out_w + u;
                 radar[o] = bilinear(&sample.radar, w, h, sx_f, sy_f);
                 let (nx, ny) = (sx_f.round(), sy_f.round());
@@ -366,6 +355,31 @@ pub fn apply(sample: &Sample<'_>, out_w: usize, out_h: usize, t: &Affine) -> Sam
     Sample { width: out_w, height: out_h, radar: radar.into(), bev: bev.into(), boxes, classes }
 }
 
+/// Where `t` takes each output pixel from in a `w x h` input: the continuous source position
+/// (pixel centres at integers) of output pixel (u, v), through the inverse scale and rotation,
+/// then the flips undone. The one statement of that map, for [`apply`] and
+/// [`exact_per_pixel`].
+struct SourceMap<'a> {
+    t: &'a Affine,
+    inv: f64,
+    inverse: Option<Rotation>,
+    w: usize,
+    h: usize,
+}
+
+impl<'a> SourceMap<'a> {
+    fn new(t: &'a Affine, w: usize, h: usize) -> Self {
+        Self { t, inv: 1.0 / t.scale, inverse: (t.rotate != 0.0).then(|| Rotation::new(-t.rotate, w, h)), w, h }
+    }
+
+    fn at(&self, u: usize, v: usize) -> (f64, f64) {
+        let t = self.t;
+        let (rx, ry) = ((u as f64 + 0.5 + t.ox) * self.inv, (v as f64 + 0.5 + t.oy) * self.inv);
+        let (fx, fy) = self.inverse.map_or((rx, ry), |r| r.apply(rx, ry));
+        (if t.hflip { self.w as f64 - fx } else { fx } - 0.5, if t.vflip { self.h as f64 - fy } else { fy } - 0.5)
+    }
+}
+
 /// The outputs `u` in `[0, m)` whose source coordinate `a + d * u` (`d` in -1, 0, 1) lies in
 /// `[0, n)`, as a half-open run `(lo, hi)` (empty when `lo >= hi`).
 fn inside_run(a: i64, d: i64, n: usize, m: usize) -> (usize, usize) {
@@ -380,8 +394,8 @@ fn inside_run(a: i64, d: i64, n: usize, m: usize) -> (usize, usize) {
 }
 
 /// The rule [`apply`]'s exact path walks with integer steps, computed per pixel as `apply` did
-/// before session 35: each output pixel takes the input pixel nearest its source position, 0
-/// outside. Returns the radar plane and the BEV planes. The reference of the tests and of the
+/// before session 35: each output pixel takes the input pixel nearest its source position
+/// ([`SourceMap`]), 0 outside. Returns the radar plane and the BEV planes. The reference of the tests and of the
 /// `augment_exact` benchmark (benches/augment.rs); valid only for the transforms `apply` copies
 /// exactly (no scaling, whole-pixel offsets, quarter turns on square frames).
 #[doc(hidden)]
@@ -390,13 +404,11 @@ pub fn exact_per_pixel(sample: &Sample<'_>, out_w: usize, out_h: usize, t: &Affi
     let (plane, out_plane) = (w * h, out_w * out_h);
     let n_bev = sample.bev.len() / plane.max(1);
     let (mut radar, mut bev) = (vec![0u8; out_plane], vec![0u8; n_bev * out_plane]);
-    let inverse = (t.rotate != 0.0).then(|| Rotation::new(-t.rotate, w, h));
+    let map = SourceMap::new(t, w, h);
     for v in 0..out_h {
         for u in 0..out_w {
-            let (rx, ry) = (u as f64 + 0.5 + t.ox, v as f64 + 0.5 + t.oy);
-            let (fx, fy) = inverse.map_or((rx, ry), |r| r.apply(rx, ry));
-            let sx = (if t.hflip { w as f64 - fx } else { fx } - 0.5).round();
-            let sy = (if t.vflip { h as f64 - fy } else { fy } - 0.5).round();
+            let (sx, sy) = map.at(u, v);
+            let (sx, sy) = (sx.round(), sy.round());
             if sx >= 0.0 && sy >= 0.0 && (sx as usize) < w && (sy as usize) < h {
                 let (o, i) = (v * out_w + u, sy as usize * w + sx as usize);
                 radar[o] = sample.radar[i];
